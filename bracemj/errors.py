@@ -1,0 +1,37 @@
+"""Package exceptions.
+
+Library code raises these; only :mod:`bracemj.cli` turns them into one line on stderr and
+exit code 2. Messages name the problem and the valid range or the valid names.
+"""
+
+from __future__ import annotations
+
+
+class BracemjError(Exception):
+    """Base class of every error bracemj raises on purpose."""
+
+
+class ScenarioError(BracemjError, ValueError):
+    """A scenario input is out of range, not finite, or geometrically unreachable."""
+
+
+class ModelError(BracemjError):
+    """The MJCF model is missing, does not compile, or lacks a named element."""
+
+
+class SimulationDiverged(BracemjError):
+    """The simulation produced non-finite numbers or MuJoCo raised a warning.
+
+    Attributes:
+        time_s: Simulation time at which the problem was detected [s].
+        cause: Short name of the cause (a MuJoCo warning name or ``"non-finite state"``).
+    """
+
+    def __init__(self, message: str, *, time_s: float, cause: str) -> None:
+        super().__init__(message)
+        self.time_s = time_s
+        self.cause = cause
+
+
+class ContactLostWarning(UserWarning):
+    """The elbow left the table during a braced run (the result records for how long)."""

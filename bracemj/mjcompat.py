@@ -1,0 +1,98 @@
+"""The MuJoCo calls whose signatures or fields changed between versions, in one place.
+
+bracemj targets MuJoCo >= 4.0.1 (``<dcmotor>`` with inductance, ``mj_jacDot``,
+``mj_fullM(m, d, dst)``). Everything else in the package calls these wrappers, so a future
+signature change is mended here only.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+MUJOCO_VERSION: str = mujoco.__version__
+
+#: dcmotor parameter layout of MuJoCo 4.0: gainprm = (R [Ohm], K [N m/A], ...),
+#: dynprm = (L/R [s], ...). Read by :func:`dcmotor_constants`.
+_GAIN_R, _GAIN_K, _DYN_TAU = 0, 1, 0
+
+
+def full_mass_matrix(model: mujoco.MjModel, data: mujoco.MjData, out: np.ndarray) -> np.ndarray:
+    """Dense joint-space inertia M(q) [kg m^2], including reflected rotor inertia k^2 I_m.
+
+    Args:
+        model: The compiled model.
+        data: Data after at least ``mj_fwdPosition`` (e.g. after ``mj_step1``).
+        out: (nv, nv) array to fill.
+
+    Returns:
+        ``out``.
+    """
+    mujoco.mj_fullM(model, data, out)
+    return out
+
+
+def solve_mass(model: mujoco.MjModel, data: mujoco.MjData, out: np.ndarray, rhs: np.ndarray) -> None:
+    """Solve M x = rhs row by row with MuJoCo's factorization of M (no explicit inverse).
+
+    Args:
+        model: The compiled model.
+        data: Data after ``mj_fwdPosition`` (the factorization qLD is current).
+        out: (k, nv) C-contiguous array receiving x.
+        rhs: (k, nv) C-contiguous right-hand sides.
+    """
+    mujoco.mj_solveM(model, data, out, rhs)
+
+
+def site_jacobian(model: mujoco.MjModel, data: mujoco.MjData, out: np.ndarray, site_id: int) -> None:
+    """Translational Jacobian of a site, d(x, y, z)/dq [m/rad], into ``out`` (3, nv)."""
+    mujoco.mj_jacSite(model, data, out, None, site_id)
+
+
+def site_jacobian_dot(model: mujoco.MjModel, data: mujoco.MjData, out: np.ndarray, site_id: int) -> None:
+    """Time derivative of the site's translational Jacobian [m/(rad s)] into ``out`` (3, nv).
+
+    Needs ``mj_kinematics``, ``mj_comPos`` and ``mj_comVel`` at the current state
+    (``mj_step1`` runs all three).
+    """
+    mujoco.mj_jacDot(model, data, out, None, data.site_xpos[site_id], model.site_bodyid[site_id])
+
+
+def contact_force(model: mujoco.MjModel, data: mujoco.MjData, contact_id: int) -> np.ndarray:
+    """Force of one contact in its contact frame (normal, tangent1, tangent2, torques) [N, N m]."""
+    out = np.zeros(6)
+    mujoco.mj_contactForce(model, data, contact_id, out)
+    return out
+
+
+def dcmotor_constants(model: mujoco.MjModel, actuator_id: int) -> dict[str, float]:
+    """Electrical constants of a ``<dcmotor>`` actuator as the compiler stored them.
+
+    Returns:
+        ``resistance_ohm`` R [Ohm], ``motorconst_Nm_per_A`` K [N m/A = V s/rad],
+        ``inductance_H`` L [H], ``gear`` k [-], ``armature_kgm2`` rotor inertia I_m [kg m^2]
+        and ``damping_Nms`` rotor-side viscous friction [N m s/rad].
+    """
+    if model.actuator_dyntype[actuator_id] != mujoco.mjtDyn.mjDYN_DCMOTOR:
+        raise ValueError(f"actuator {actuator_id} is not a <dcmotor>")
+    resistance = float(model.actuator_gainprm[actuator_id, _GAIN_R])
+    tau = float(model.actuator_dynprm[actuator_id, _DYN_TAU])
+    return {
+        "resistance_ohm": resistance,
+        "motorconst_Nm_per_A": float(model.actuator_gainprm[actuator_id, _GAIN_K]),
+        "inductance_H": tau * resistance,
+        "gear": float(model.actuator_gear[actuator_id, 0]),
+        "armature_kgm2": float(model.actuator_armature[actuator_id]),
+        "damping_Nms": float(model.actuator_damping[actuator_id]),
+    }
+
+
+def warning_counts(data: mujoco.MjData) -> list[int]:
+    """How many times each MuJoCo warning (mjtWarning order) has fired on this data."""
+    return [int(w.number) for w in data.warning]
+
+
+WARNING_NAMES: tuple[str, ...] = tuple(
+    name for name, _ in sorted(mujoco.mjtWarning.__members__.items(), key=lambda kv: int(kv[1]))
+    if name != "mjNWARNING"
+)
