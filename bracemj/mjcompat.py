@@ -87,9 +87,13 @@ def dcmotor_constants(model: mujoco.MjModel, actuator_id: int) -> dict[str, floa
     }
 
 
-def warning_counts(data: mujoco.MjData) -> list[int]:
-    """How many times each MuJoCo warning (mjtWarning order) has fired on this data."""
-    return [int(w.number) for w in data.warning]
+def warning_counts(data: mujoco.MjData) -> np.ndarray:
+    """How many times each MuJoCo warning (mjtWarning order) has fired on this data (a copy).
+
+    Uses the vectorized ``data.warning.number`` view (about 1 us) rather than one struct per
+    warning (about 80 us).
+    """
+    return data.warning.number.copy()
 
 
 WARNING_NAMES: tuple[str, ...] = tuple(

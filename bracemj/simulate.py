@@ -1,12 +1,4 @@
-"""One run: the closed loop, energy integration, recording and the :class:`Result`.
-
-Each step is split as ``mj_step1`` / ``mj_step2``: after ``mj_step1`` the position- and
-velocity-dependent quantities (M and its factorization, qfrc_bias, qfrc_passive, Jacobians,
-sensors) describe the state x_k; the controller reads them and sets the voltage; ``mj_step2``
-computes the actuator torque, the contact force and the acceleration at the same state x_k and
-integrates to x_{k+1}. So the controller, the Eq. 1 prediction (from ``qfrc_actuator``) and
-MuJoCo's contact force (``elbow_contact`` sensor) all belong to one and the same state.
-"""
+"""One run: the closed loop recorded at every step, exact energy integration and the :class:`Result`."""
 
 from __future__ import annotations
 
@@ -18,20 +10,18 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from bracemj import __version__, mjcompat
 from bracemj.atomic import atomic_path, atomic_write_bytes
-from bracemj.controller import ControlParams, Products, control_law, eq1_normal_force
 from bracemj.energy import step_energy
 from bracemj.errors import ContactLostWarning, SimulationDiverged
-from bracemj.model import Arm, build_model, initial_data
+from bracemj.loop import ClosedLoop
+from bracemj.model import Arm, build_model
 from bracemj.scenario import SETTLE_TIME_S, Scenario
-from bracemj.trajectory import hand_target
 
-#: MuJoCo's warning counters are checked every this many steps; a divergence is reported with
-#: this resolution in time.
+#: MuJoCo's warning counters are checked every this many steps (a divergence is reported
+#: within this many steps of its time).
 CHECK_EVERY_STEPS = 10
 
 
@@ -74,21 +64,6 @@ class Result:
         return out
 
 
-def _diverged(data: mujoco.MjData, before: list[int], t: float) -> SimulationDiverged | None:
-    counts = mjcompat.warning_counts(data)
-    for i, (now, then) in enumerate(zip(counts, before, strict=True)):
-        if now > then:
-            name = mjcompat.WARNING_NAMES[i]
-            info = data.warning[i].lastinfo
-            return SimulationDiverged(
-                f"simulation diverged at t = {t:.3f} s (checked every {CHECK_EVERY_STEPS} steps): "
-                f"MuJoCo warning {name} (info {info}); try a smaller --timestep or lower gains",
-                time_s=t,
-                cause=name,
-            )
-    return None
-
-
 def simulate(scenario: Scenario | None = None, *, record_every: int = 1, arm: Arm | None = None) -> Result:
     """Run one scenario to its end.
 
@@ -109,74 +84,38 @@ def simulate(scenario: Scenario | None = None, *, record_every: int = 1, arm: Ar
     if not isinstance(record_every, int) or record_every < 1:
         raise ValueError(f"record_every must be a whole number >= 1, got {record_every!r}")
     arm = build_model(scenario) if arm is None else arm
-    m = arm.model
-    d = initial_data(arm, scenario)
-    params = ControlParams.from_scenario(scenario)
+    loop = ClosedLoop(arm, scenario)
+    m, d = arm.model, loop.data
     n = scenario.steps
     h = scenario.timestep_s
-    targets = hand_target(scenario, np.arange(n) * h)
-    target_rows = targets.tolist()
-
-    nv = m.nv
-    # U rows: 0 = h + g + D qdot, 1 = qdot, 2 = B, 3:6 = elbow J, 6:9 = hand J, 9:12 = elbow Jdot.
-    u = np.zeros((12, nv))
-    rows = u[2:]
-    coeff = np.zeros(10)
-    kv = arm.voltage_gain_V_per_Nm
-    tau = np.zeros(nv)
     sens = np.zeros((n, m.nsensordata))
     cur = np.zeros((n, m.na))
     volt = np.zeros((n, m.nu))
     f_eq1 = np.full(n, np.nan)
-    e_id, h_id = arm.elbow_site, arm.hand_site
-    e_body = m.site_bodyid[e_id]
-    xpos = d.site_xpos
-    e_pos, h_pos = xpos[e_id], xpos[h_id]
-    bias, passive, qvel, qfrc_act = d.qfrc_bias, d.qfrc_passive, d.qvel, d.qfrc_actuator
+    targets = [None] * n
     ctrl, act, sensordata = d.ctrl, d.act, d.sensordata
     braced = scenario.braced
-    step1, step2 = mujoco.mj_step1, mujoco.mj_step2
-    jac_site, solve_m, jac_dot = mujoco.mj_jacSite, mujoco.mj_solveM, mujoco.mj_jacDot
-    subtract, dot, multiply = np.subtract, np.dot, np.multiply
-    warn0 = mjcompat.warning_counts(d)
+    step, eq1, check = loop.step, loop.eq1_normal_force, loop.check
 
     wall0 = time.perf_counter()
     for k in range(n):
-        step1(m, d)
-        jac_site(m, d, u[3:6], None, e_id)
-        jac_site(m, d, u[6:9], None, h_id)
-        jac_dot(m, d, u[9:12], None, e_pos, e_body)
-        solve_m(m, d, u[2:3], u[5:6])
-        subtract(bias, passive, out=u[0])
-        u[1] = qvel
-        g = (rows @ u[:3].T).tolist()
-        p = Products(
-            b_f=g[0][0], b_b=g[0][2], b_ez=g[3][2], b_ey=g[2][2], b_hy=g[5][2], b_hz=g[6][2],
-            jdot_qdot=g[9][1], elbow_vy=g[2][1], elbow_vz=g[3][1], hand_vy=g[5][1], hand_vz=g[6][1],
-        )
-        cmd = control_law(
-            p, elbow_y=float(e_pos[1]), hand_y=float(h_pos[1]), hand_z=float(h_pos[2]),
-            target=target_rows[k], params=params,
-        )
-        coeff[0], coeff[2], coeff[5], coeff[6] = cmd.s, cmd.e_elbow, cmd.e_hand_y, cmd.e_hand_z
-        dot(coeff, rows, out=tau)
-        multiply(kv, tau, out=ctrl)
-        step2(m, d)
+        step()
         sens[k] = sensordata
         cur[k] = act
         volt[k] = ctrl
+        targets[k] = loop.target
         if braced:
-            f_eq1[k] = eq1_normal_force(a=cmd.a, A=cmd.A, b_tau=float(dot(u[2], qfrc_act)))
-        if k % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1 or k == n - 1:
-            err = _diverged(d, warn0, (k + 1) * h)
-            if err is not None:
-                raise err
+            f_eq1[k] = eq1()
+        if k % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
+            check()
+    check()
     wall = time.perf_counter() - wall0
     if not (np.isfinite(sens).all() and np.isfinite(cur).all()):
         bad = int(np.argmin(np.isfinite(sens).all(axis=1) & np.isfinite(cur).all(axis=1)))
         raise SimulationDiverged(
             f"simulation diverged at t = {bad * h:.3f} s: non-finite state", time_s=bad * h, cause="non-finite state"
         )
+    targets = np.array(targets)
     return _result(scenario, arm, sens=sens, cur=cur, volt=volt, f_eq1=f_eq1, targets=targets,
                    wall_s=wall, record_every=record_every)
 
