@@ -122,17 +122,25 @@ class ClosedLoop:
         self.b_tau = b_tau = float(np.dot(self._u[_B], self.data.qfrc_actuator))
         return eq1_normal_force(a=cmd.a, A=cmd.A, b_tau=b_tau)
 
-    def check(self) -> None:
-        """Raise :class:`SimulationDiverged` if MuJoCo raised a warning since the last check."""
+    def check(self, messages: list[str] | None = None, *, time_s: float | None = None) -> None:
+        """Raise :class:`SimulationDiverged` if MuJoCo raised a warning since the last check.
+
+        Args:
+            messages: MuJoCo's warning texts, if they were captured
+                (:func:`bracemj.mjcompat.captured_warnings`); the first one names the exact
+                time and cause and goes into the error message.
+            time_s: The time of this check [s] (default ``data.time``, which MuJoCo resets when
+                it resets a diverged simulation).
+        """
         counts = self.data.warning.number
         if (counts == self._warnings).all():
             return
-        i = int(np.argmax(counts != self._warnings))
-        name = mjcompat.WARNING_NAMES[i]
-        t = float(self.data.time)
+        names = [mjcompat.WARNING_NAMES[i] for i in np.flatnonzero(counts != self._warnings)]
+        t = float(self.data.time) if time_s is None else time_s
+        detail = f" ({messages[0].strip()})" if messages else ""
         raise SimulationDiverged(
-            f"simulation diverged at t = {t:.3f} s: MuJoCo warning {name} "
-            f"(info {self.data.warning[i].lastinfo}); try a smaller --timestep or lower gains",
+            f"simulation diverged by t = {t:.3f} s: MuJoCo warning {', '.join(names)}{detail}; "
+            "try a smaller --timestep or lower gains",
             time_s=t,
-            cause=name,
+            cause=names[0],
         )

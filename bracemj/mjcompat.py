@@ -7,6 +7,9 @@ signature change is mended here only.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import mujoco
 import numpy as np
 
@@ -100,3 +103,72 @@ WARNING_NAMES: tuple[str, ...] = tuple(
     name for name, _ in sorted(mujoco.mjtWarning.__members__.items(), key=lambda kv: int(kv[1]))
     if name != "mjNWARNING"
 )
+
+
+@contextlib.contextmanager
+def captured_warnings() -> Iterator[list[str]]:
+    """Collect MuJoCo's warning messages instead of letting MuJoCo print them and append to
+    ``MUJOCO_LOG.TXT`` in the working directory; the previous handler is restored on exit.
+
+    Yields:
+        The list that receives each warning's text (e.g. "Nan, Inf or huge value in QACC at
+        DOF 1. The simulation is unstable. Time = 0.0200.").
+    """
+    messages: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(messages.append)
+    try:
+        yield messages
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+#: Index of ``number`` in the last axis of ``mujoco.batch.Batch.warning`` (nsim, mjNWARNING, 2):
+#: the rows hold mjWarningStat as (lastinfo, number).
+BATCH_WARNING_NUMBER: int = 1
+
+
+def batch_warning_counts(warning: np.ndarray) -> np.ndarray:
+    """How many times each MuJoCo warning has fired per simulation of a batch, (nsim, mjNWARNING) (a copy).
+
+    Args:
+        warning: ``Batch.warning``, (nsim, mjNWARNING, 2) int32.
+    """
+    return warning[..., BATCH_WARNING_NUMBER].copy()
+
+
+def mass_ld_solver(model: mujoco.MjModel):
+    """A batched solver of M x = rhs with MuJoCo's factorization M = L^T D L (no inverse formed).
+
+    MuJoCo 4 stores ``qLD`` in the CSR layout of ``M`` (``M_rownnz``, ``M_rowadr``,
+    ``M_colind``): row i holds the off-diagonal entries L_ij (j < i, unit diagonal implied)
+    followed by D_i; ``qLDiagInv`` holds 1 / D_i. The solver runs the three sweeps of
+    ``mj_solveLD`` over a leading batch axis:
+
+    .. math::
+        x \\leftarrow L^{-T} x,\\qquad x \\leftarrow D^{-1} x,\\qquad x \\leftarrow L^{-1} x .
+
+    Args:
+        model: Any model of the batch (only its sparsity pattern is read).
+
+    Returns:
+        ``solve(qld, qld_diag_inv, rhs) -> x``: ``qld`` (n, nM) and ``qld_diag_inv`` (n, nv)
+        are the bound ``qLD`` and ``qLDiagInv``, ``rhs`` is (n, nv); x is a new (n, nv) array.
+    """
+    rownnz, rowadr, colind = model.M_rownnz, model.M_rowadr, model.M_colind
+    rows = [(i, [(int(colind[a]), a) for a in range(int(rowadr[i]), int(rowadr[i] + rownnz[i]) - 1)])
+            for i in range(model.nv)]
+
+    def solve(qld: np.ndarray, qld_diag_inv: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        x = np.array(rhs, dtype=float)
+        for i, entries in reversed(rows):
+            xi = x[:, i]
+            for j, adr in entries:
+                x[:, j] -= qld[:, adr] * xi
+        x *= qld_diag_inv
+        for i, entries in rows:
+            for j, adr in entries:
+                x[:, i] -= qld[:, adr] * x[:, j]
+        return x
+
+    return solve

@@ -44,11 +44,15 @@ def load_spec(path: Path | None = None) -> mujoco.MjSpec:
         raise ModelError(f"cannot parse {path}: {exc}") from None
 
 
-def _named(collection: str, spec: mujoco.MjSpec, name: str):
-    obj = getattr(spec, collection[:-1])(name)
+_PLURAL = {"site": "sites", "body": "bodies", "geom": "geoms", "actuator": "actuators"}
+
+
+def _named(kind: str, spec: mujoco.MjSpec, name: str):
+    """The spec element of a kind ("site", "body", ...) by name, or a ModelError listing names."""
+    obj = getattr(spec, kind)(name)
     if obj is None:
-        valid = sorted(o.name for o in getattr(spec, collection) if o.name)
-        raise ModelError(f"no {collection[:-1]} named {name!r} in the model; valid names: {valid}")
+        valid = sorted(o.name for o in getattr(spec, _PLURAL[kind]) if o.name)
+        raise ModelError(f"no {kind} named {name!r} in the model; valid names: {valid}")
     return obj
 
 
@@ -64,14 +68,14 @@ def apply_scenario(spec: mujoco.MjSpec, scenario: Scenario) -> mujoco.MjSpec:
     - time step h.
     """
     spec.option.timestep = scenario.timestep_s
-    hand = _named("sites", spec, "hand")
+    hand = _named("site", spec, "hand")
     if scenario.load_kg > 0.0:
-        load = _named("bodies", spec, "link4").add_body(name="hand_load", pos=list(hand.pos))
+        load = _named("body", spec, "link4").add_body(name="hand_load", pos=list(hand.pos))
         load.mass = scenario.load_kg
         load.inertia = [0.0, 0.0, 0.0]
         load.explicitinertial = True
-    table = _named("geoms", spec, "table")
-    pad = _named("geoms", spec, "elbow_pad")
+    table = _named("geom", spec, "table")
+    pad = _named("geom", spec, "elbow_pad")
     if not scenario.braced:
         spec.delete(table)
     else:
@@ -81,7 +85,7 @@ def apply_scenario(spec: mujoco.MjSpec, scenario: Scenario) -> mujoco.MjSpec:
             pad.condim = 1
     if scenario.reducer_friction_side == "joint":
         for name in MOTORS:
-            motor = _named("actuators", spec, name)
+            motor = _named("actuator", spec, name)
             motor.damping[0] = motor.damping[0] / motor.gear[0] ** 2
     return spec
 

@@ -97,19 +97,20 @@ def simulate(scenario: Scenario | None = None, *, record_every: int = 1, arm: Ar
     braced = scenario.braced
     step, eq1, check = loop.step, loop.eq1_normal_force, loop.check
 
-    wall0 = time.perf_counter()
-    for k in range(n):
-        step()
-        sens[k] = sensordata
-        cur[k] = act
-        volt[k] = ctrl
-        targets[k] = loop.target
-        if braced:
-            f_eq1[k] = eq1()
-        if k % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
-            check()
-    check()
-    wall = time.perf_counter() - wall0
+    with mjcompat.captured_warnings() as messages:
+        wall0 = time.perf_counter()
+        for k in range(n):
+            step()
+            sens[k] = sensordata
+            cur[k] = act
+            volt[k] = ctrl
+            targets[k] = loop.target
+            if braced:
+                f_eq1[k] = eq1()
+            if k % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
+                check(messages, time_s=(k + 1) * h)
+        check(messages, time_s=n * h)
+        wall = time.perf_counter() - wall0
     if not (np.isfinite(sens).all() and np.isfinite(cur).all()):
         bad = int(np.argmin(np.isfinite(sens).all(axis=1) & np.isfinite(cur).all(axis=1)))
         raise SimulationDiverged(

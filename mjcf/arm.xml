@@ -5,7 +5,7 @@
      relative; q = 0 lays every link along +y.
 
      Links are uniform slender rods: m = 1.0 kg, l = 0.5 m, so about the joint-parallel axis
-     through the centre I = m l^2 / 12 = 0.0208333333 kg m^2. The rod's own axis gets a small
+     through the centre I = m l^2 / 12 = 0.0208333 kg m^2. The rod's own axis gets a small
      nonzero inertia (it never rotates about it) so the inertia is physical.
 
      Motors (Eqs. 20-22): one <dcmotor> per joint, gear = reduction ratio k = 3. MuJoCo applies
@@ -40,21 +40,21 @@
   <worldbody>
     <body name="link1" childclass="arm">
       <joint name="joint1"/>
-      <inertial pos="0 0.25 0" mass="1.0" diaginertia="0.0208333333 1e-6 0.0208333333"/>
+      <inertial pos="0 0.25 0" mass="1.0" diaginertia="0.020833333333333 1e-6 0.020833333333333"/>
       <geom name="link1" class="visual"/>
       <body name="link2" pos="0 0.5 0">
         <joint name="joint2"/>
-        <inertial pos="0 0.25 0" mass="1.0" diaginertia="0.0208333333 1e-6 0.0208333333"/>
+        <inertial pos="0 0.25 0" mass="1.0" diaginertia="0.020833333333333 1e-6 0.020833333333333"/>
         <geom name="link2" class="visual"/>
         <geom name="elbow_pad" class="pad" pos="0 0.5 0"/>
         <site name="elbow" pos="0 0.5 0"/>
         <body name="link3" pos="0 0.5 0">
           <joint name="joint3"/>
-          <inertial pos="0 0.25 0" mass="1.0" diaginertia="0.0208333333 1e-6 0.0208333333"/>
+          <inertial pos="0 0.25 0" mass="1.0" diaginertia="0.020833333333333 1e-6 0.020833333333333"/>
           <geom name="link3" class="visual"/>
           <body name="link4" pos="0 0.5 0">
             <joint name="joint4"/>
-            <inertial pos="0 0.25 0" mass="1.0" diaginertia="0.0208333333 1e-6 0.0208333333"/>
+            <inertial pos="0 0.25 0" mass="1.0" diaginertia="0.020833333333333 1e-6 0.020833333333333"/>
             <geom name="link4" class="visual"/>
             <site name="hand" pos="0 0.5 0"/>
           </body>

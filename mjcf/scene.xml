@@ -40,6 +40,12 @@
     <camera name="oblique" pos="2.0 -0.6 1.2" xyaxes="0.6 0.8 0 -0.3 0.22 0.93" fovy="45"/>
   </worldbody>
 
+  <keyframe>
+    <!-- The paper's Sec. 4.1 start: elbow braced at (0.4, 0) m, hand at the centre (0.9, 0.5) m,
+         both sub-chains elbow-up (bracemj.kinematics.initial_posture; a test keeps them equal). -->
+    <key name="braced" qpos="1.1592794807 -2.3185589615 2.7300758075 -1.5707963268"/>
+  </keyframe>
+
   <sensor>
     <jointpos name="q1" joint="joint1"/>
     <jointpos name="q2" joint="joint2"/>

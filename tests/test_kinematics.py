@@ -1,0 +1,56 @@
+"""Closed-form IK of the 2-link sub-chains and the initial posture."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from bracemj import Scenario, ScenarioError
+from bracemj.kinematics import initial_posture, two_link_fk, two_link_ik
+from bracemj.model import build_model, initial_data, mjcf_dir
+from bracemj.scenario import LINK_LENGTHS_M
+
+# IK followed by FK is exact up to a few ulps of the link lengths (1 m scale): 1e-12 m.
+ROUND_TRIP_M = 1e-12
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_ik_round_trip(seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        r = rng.uniform(0.01, 0.999)
+        phi = rng.uniform(-math.pi, math.pi)
+        y, z = r * math.cos(phi), r * math.sin(phi)
+        t1, t2 = two_link_ik(y, z, l1=0.5, l2=0.5, what="point")
+        assert t2 <= 0.0  # middle joint on the upper side of the base-tip line
+        yy, zz = two_link_fk(t1, t2, l1=0.5, l2=0.5)
+        assert abs(yy - y) < ROUND_TRIP_M and abs(zz - z) < ROUND_TRIP_M
+
+
+def test_full_extension_is_reachable():
+    t1, t2 = two_link_ik(1.0, 0.0, l1=0.5, l2=0.5, what="elbow")
+    assert t1 == pytest.approx(0.0, abs=1e-7) and t2 == pytest.approx(0.0, abs=1e-7)
+
+
+@pytest.mark.parametrize("point", [(1.2, 0.0), (0.8, 0.8), (3.0, 3.0)])
+def test_out_of_reach_is_an_error(point):
+    with pytest.raises(ScenarioError, match="reachable distances are 0 to 1 m"):
+        two_link_ik(*point, l1=0.5, l2=0.5, what="elbow")
+
+
+def test_initial_posture_places_elbow_and_hand():
+    s = Scenario(brace_y_m=0.55, hand0_m=(0.8, 0.6))
+    arm = build_model(s)
+    d = initial_data(arm, s)
+    np.testing.assert_allclose(d.site_xpos[arm.elbow_site], [0.0, 0.55, 0.0], atol=ROUND_TRIP_M)
+    np.testing.assert_allclose(d.site_xpos[arm.hand_site], [0.0, 0.8, 0.6], atol=ROUND_TRIP_M)
+    # elbow-up: joint 2 (end of link 1) above the table
+    assert d.xpos[arm.model.body("link2").id][2] > 0.0
+
+
+def test_keyframe_is_the_paper_start():
+    model = mujoco.MjModel.from_xml_path(str(mjcf_dir() / "scene.xml"))
+    q = initial_posture(elbow=(0.4, 0.0), hand=(0.9, 0.5), lengths=LINK_LENGTHS_M)
+    # the keyframe is written with 10 decimals
+    np.testing.assert_allclose(model.key("braced").qpos, q, atol=1e-10)
