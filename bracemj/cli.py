@@ -171,6 +171,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BracemjError as exc:
         sys.stderr.write(f"bracemj: error: {exc}\n")
         return EXIT_BAD_INPUT
+    except OSError as exc:  # an output or input path the user gave cannot be used
+        sys.stderr.write(f"bracemj: error: {exc.strerror or exc}: {exc.filename or ''}\n")
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         sys.stderr.write("bracemj: interrupted\n")
         return 130

@@ -54,6 +54,13 @@ def test_divergence_exit_1_names_time(tmp_path, capsys):
     assert not out_dir.exists()
 
 
+def test_unusable_output_path_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    rc, _, err = _run(["simulate", "--duration", "0.05", "--out", str(blocker / "sub")], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "file" in err
+
+
 def test_simulate_writes_outputs_and_json(tmp_path):
     out_dir = tmp_path / "run"
     proc = subprocess.run(
