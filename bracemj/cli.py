@@ -18,7 +18,7 @@ from bracemj.errors import BracemjError, SimulationDiverged
 from bracemj.scenario import Scenario
 
 #: Subcommand modules, each with ``add_parser(subparsers)``.
-COMMAND_MODULES: tuple[str, ...] = ("bracemj.cli",)
+COMMAND_MODULES: tuple[str, ...] = ("bracemj.cli", "bracemj.cli_sweep", "bracemj.cli_render", "bracemj.validate.cli")
 
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1

@@ -108,7 +108,8 @@ class Command(NamedTuple):
     """Output of :func:`control_law`.
 
     Attributes:
-        s: Coefficient of B^T [kg^2 m^2 N... = N m per unit of B^T]; 0 for the free arm.
+        s: Coefficient of B^T [N kg m^2] (B is in 1/(kg m), so s B^T is in N m); 0 for the
+            free arm.
         e_elbow: e_2, coefficient of j_2y^T [N].
         e_hand_y: e_4y, coefficient of j_4y^T [N].
         e_hand_z: e_4z, coefficient of j_4z^T [N].

@@ -68,7 +68,7 @@ class ClosedLoop:
 
     @property
     def b(self) -> np.ndarray:
-        """B = J_c M^-1 of the last step (a view; copy to keep) [1/(kg m)]."""
+        """B = J_c M^-1 of the last step (a view; copy to keep) [1/(kg m)] (per rad)."""
         return self._u[_B]
 
     @property

@@ -8,7 +8,7 @@ signature change is mended here only.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import mujoco
 import numpy as np
@@ -172,3 +172,160 @@ def mass_ld_solver(model: mujoco.MjModel):
         return x
 
     return solve
+
+
+# --- Validation (bracemj.validate): constraint internals and point Jacobians. ---------------
+
+
+def point_jacobian(
+    model: mujoco.MjModel, data: mujoco.MjData, point: np.ndarray, body_id: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Translational [m/rad] and rotational [rad/rad] Jacobians, each (3, nv), of a point
+    fixed to ``body_id`` that currently sits at the world position ``point`` [m]."""
+    jacp = np.zeros((3, model.nv))
+    jacr = np.zeros((3, model.nv))
+    mujoco.mj_jac(model, data, jacp, jacr, np.asarray(point, dtype=float), int(body_id))
+    return jacp, jacr
+
+
+def point_jacobian_dot(model: mujoco.MjModel, data: mujoco.MjData, point: np.ndarray, body_id: int) -> np.ndarray:
+    """Time derivative of :func:`point_jacobian`'s translational part [m/(rad s)], (3, nv).
+
+    Needs ``mj_kinematics``, ``mj_comPos`` and ``mj_comVel`` at the current state.
+    """
+    out = np.zeros((3, model.nv))
+    mujoco.mj_jacDot(model, data, out, None, np.asarray(point, dtype=float), int(body_id))
+    return out
+
+
+def constraint_jacobian(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """The constraint Jacobian ``efc_J`` as a dense (nefc, nv) array, whichever storage
+    (dense or sparse, ``opt.jacobian``) MuJoCo chose for this model."""
+    nefc, nv = int(data.nefc), model.nv
+    if not mujoco.mj_isSparse(model):
+        return np.array(data.efc_J[: nefc * nv]).reshape(nefc, nv)
+    dense = np.zeros((nefc, nv))
+    for row in range(nefc):
+        adr, nnz = int(data.efc_J_rowadr[row]), int(data.efc_J_rownnz[row])
+        dense[row, data.efc_J_colind[adr : adr + nnz]] = data.efc_J[adr : adr + nnz]
+    return dense
+
+
+def enable_energy(model: mujoco.MjModel) -> None:
+    """Make MuJoCo compute ``data.energy`` = (potential, kinetic) [J] at every step.
+
+    The flag adds a diagnostic only; the dynamics are unchanged.
+    """
+    model.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+
+
+def total_mass(model: mujoco.MjModel) -> float:
+    """Sum of all body masses [kg]."""
+    return float(mujoco.mj_getTotalmass(model))
+
+
+# --- Rendering (bracemj.render, bracemj.viewer): OpenGL backend, offscreen buffer, viewer text. ---
+
+
+def use_gl_backend(name: str) -> None:
+    """Make ``mujoco.Renderer`` open its OpenGL context with backend ``name``.
+
+    MuJoCo picks the backend from ``MUJOCO_GL`` when ``mujoco`` is first imported (in MuJoCo
+    4.0, module ``mujoco.rendering.classic.gl_context``); this rebinds the class the Renderer
+    instantiates, so the choice can be made after ``import mujoco``.
+
+    Args:
+        name: ``"egl"``, ``"osmesa"``, ``"glfw"`` or ``"cgl"`` (the ``mujoco.<name>`` module).
+
+    Raises:
+        ImportError: The backend does not load here, or PyOpenGL was already bound to another
+            platform in this process (set ``MUJOCO_GL`` before starting Python then).
+    """
+    import importlib
+    import os
+    import sys
+
+    from mujoco.rendering.classic import gl_context
+
+    if "OpenGL" not in sys.modules:
+        # Only read when PyOpenGL is first imported; the backend module sets it to its own
+        # platform, and a value inherited from a parent process would make it refuse.
+        os.environ.pop("PYOPENGL_PLATFORM", None)
+    context_cls = importlib.import_module(f"mujoco.{name}").GLContext
+    gl_context.GLContext = context_cls
+    mujoco.GLContext = context_cls
+
+
+def gl_renderer_name() -> str:
+    """``GL_RENDERER`` of a 1x1 context of the current backend, e.g. ``"llvmpipe (LLVM 15.0.6, 256 bits)"``."""
+    from OpenGL import GL
+
+    context = mujoco.GLContext(1, 1)
+    try:
+        context.make_current()
+        name = GL.glGetString(GL.GL_RENDERER)
+    finally:
+        context.free()
+    if name is None:
+        raise RuntimeError("the backend created no usable OpenGL context")
+    return name.decode()
+
+
+def prepare_offscreen(model: mujoco.MjModel, *, width: int, height: int, samples: int) -> None:
+    """Size the offscreen framebuffer [px] for a ``width`` x ``height`` Renderer and set its
+    multisampling (0 = none); both must be set before the Renderer is created."""
+    model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
+    model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+    model.vis.quality.offsamples = samples
+
+
+def viewer_set_text(handle, text: str) -> None:
+    """Show ``text`` in the top-left corner of a passive viewer (``Handle.set_texts``, MuJoCo >= 3.3)."""
+    handle.set_texts((mujoco.mjtFontScale.mjFONTSCALE_150, mujoco.mjtGridPos.mjGRID_TOPLEFT, text, ""))
+
+
+def joint_damping(model: mujoco.MjModel) -> np.ndarray:
+    """Total viscous damping per dof [N m s/rad]: the joint's own plus the ``<dcmotor>``
+    rotor-side damping reflected through the gear (gear^2 d_m), as MuJoCo 4 applies it in
+    ``qfrc_passive``."""
+    total = np.array(model.dof_damping, dtype=float)
+    for i in range(model.nu):
+        dof = int(model.jnt_dofadr[model.actuator_trnid[i, 0]])
+        total[dof] += float(model.actuator_damping[i]) * float(model.actuator_gear[i, 0]) ** 2
+    return total
+
+
+#: MuJoCo 4.0.1 draws an ``mjGEOM_ARROW`` over half of its ``size[2]`` (measured offscreen:
+#: a 0.4 m arrow connector covers the pixels of a 0.2 m cylinder connector).
+_ARROW_DRAWN_FRACTION = 0.5
+
+
+def arrow_connector(geom: mujoco.MjvGeom, *, radius_m: float, start: np.ndarray, end: np.ndarray) -> None:
+    """Make ``geom`` an arrow drawn from ``start`` to ``end`` [m] with shaft radius ``radius_m``."""
+    start = np.asarray(start, dtype=float)
+    stretched = start + (np.asarray(end, dtype=float) - start) / _ARROW_DRAWN_FRACTION
+    mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, radius_m, start, stretched)
+
+
+#: Seconds to wait for the passive viewer's thread to finish after the window is closed.
+VIEWER_JOIN_TIMEOUT_S = 10.0
+
+
+@contextlib.contextmanager
+def passive_viewer(model: mujoco.MjModel, data: mujoco.MjData, *, key_callback: Callable[[int], None]) -> Iterator:
+    """``mujoco.viewer.launch_passive`` as a context manager that also waits for the viewer's
+    thread on exit: in MuJoCo 4.0 ``Handle.close`` only requests the exit, and an interpreter
+    that shuts down while that thread still tears the window down crashes (SIGSEGV)."""
+    import threading
+
+    import mujoco.viewer
+
+    before = set(threading.enumerate())
+    handle = mujoco.viewer.launch_passive(model, data, key_callback=key_callback)
+    started = [t for t in threading.enumerate() if t not in before]
+    try:
+        yield handle
+    finally:
+        handle.close()
+        for thread in started:
+            thread.join(VIEWER_JOIN_TIMEOUT_S)

@@ -72,6 +72,7 @@ def apply_scenario(spec: mujoco.MjSpec, scenario: Scenario) -> mujoco.MjSpec:
     if scenario.load_kg > 0.0:
         load = _named("body", spec, "link4").add_body(name="hand_load", pos=list(hand.pos))
         load.mass = scenario.load_kg
+        load.ipos = [0.0, 0.0, 0.0]  # the mass sits at the body's origin, the hand (MjSpec's unset ipos misplaces it)
         load.inertia = [0.0, 0.0, 0.0]
         load.explicitinertial = True
     table = _named("geom", spec, "table")

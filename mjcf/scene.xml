@@ -33,7 +33,10 @@
     <!-- Table top. The elbow pad (radius r_pad = 5 mm) is centred on the elbow axis, so the top
          face sits r_pad below z = 0: the elbow axis then rests exactly on the plane z = 0 of the
          paper's constraint C = z_2 = 0 (see README, "Geometry"). -->
-    <geom name="table" type="plane" size="0 0 0.05" pos="0 0.6 -0.005" material="table"
+    <!-- A finite 2.4 m x 2.0 m top drawn with a 0.2 m grid: MuJoCo collides planes as infinite
+         whatever their size (the same run is bit-identical), and the infinite plane cost about
+         7 ms more per 640x480 frame on a software renderer (Mesa llvmpipe). -->
+    <geom name="table" type="plane" size="1.2 1.0 0.2" pos="0 0.6 -0.005" material="table"
           contype="0" conaffinity="1" condim="3" friction="0.5 0.005 0.0001"/>
     <!-- Side view, looking along -x at the working area (arm and target circles). -->
     <camera name="side" pos="2.6 0.6 0.35" xyaxes="0 1 0 0 0 1" fovy="40"/>

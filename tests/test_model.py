@@ -71,6 +71,9 @@ def test_hand_load_is_a_point_mass_at_the_hand():
     load = m.body("hand_load")
     assert load.mass[0] == 0.6 and np.all(load.inertia == 0.0)
     np.testing.assert_allclose(load.pos, m.site_pos[arm.hand_site])
+    np.testing.assert_allclose(load.ipos, 0.0)  # the mass sits at the hand, not offset from it
+    d = initial_data(arm, Scenario(load_kg=0.6))
+    np.testing.assert_allclose(d.xipos[load.id], d.site_xpos[arm.hand_site], atol=1e-12)
     assert m.body_subtreemass[m.body("link1").id] == pytest.approx(4.6)
 
 

@@ -1,0 +1,134 @@
+r"""Energy balances of the motors and of the arm, step by step as MuJoCo integrates them.
+
+Motor i (Eq. 21 with the gear, :math:`L\dot I = v - RI - Kk\dot q`): over a step MuJoCo holds
+v and the back-EMF :math:`e = Kk\dot q_k`, so the current is an exponential towards
+:math:`I_\infty = (v - e)/R` with time constant :math:`\tau = L/R`, and
+
+.. math::
+    \int v I\,dt = \int R I^2\,dt + \tfrac12 L (I_{k+1}^2 - I_k^2) + \int e I\,dt
+
+holds exactly; the copper loss is the integral of the exponential started at :math:`I_k`,
+while the input and the magnetic energy use MuJoCo's :math:`I_{k+1}`. The balance closes to
+round-off only if MuJoCo's current update is the exact solution of the motor equation.
+
+Arm: shaft work (``qfrc_actuator``) = change of kinetic + potential energy (MuJoCo's
+``energy``, rotor inertia included) + viscous loss (joint damping and reflected reducer
+friction) - work of the contact force (``qfrc_constraint``). Powers are taken at the step's
+mean velocity (v_k + v_{k+1}) / 2. MuJoCo's semi-implicit step is first order, so the
+balance closes to O(h): the gap halves with h, which the report shows by running at h / 2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bracemj import mjcompat
+from bracemj.energy import step_energy
+from bracemj.scenario import Scenario
+from bracemj.validate.common import RUNS, Check, Plot, Section, Table, figure_png, new_figure
+from bracemj.validate.trace import Trace, record
+
+#: The issue's closure bound: each balance within 0.5 % of its input.
+CLOSURE_TOL = 5e-3
+
+#: Exact motor balance: per-step round-off (~1e-16 x |v I h|) summed over the run stays far
+#: below 1e-9 of the input.
+MOTOR_TOL = 1e-9
+
+#: First-order integrator: halving h must halve the arm's gap; the ratio must be 0.5 within this.
+ORDER_TOL = 0.1
+
+
+def motor_terms(tr: Trace) -> dict[str, np.ndarray]:
+    """Per-step, per-motor energies [J]: input, copper, magnetic, shaft (steps, nu)."""
+    arm, h = tr.arm, tr.scenario.timestep_s
+    r, ell, k_m, gear = arm.resistance_ohm, arm.inductance_H, arm.motorconst_Nm_per_A, arm.gear
+    v, i0, i1 = tr.ctrl_V, tr.act_before, tr.act_after
+    e = k_m * gear * tr.qvel_before
+    e_in = step_energy(voltage_V=v, current_before_A=i0, current_after_A=i1, joint_velocity_rad_per_s=tr.qvel_before,
+                       resistance_ohm=r, inductance_H=ell, motorconst_Nm_per_A=k_m, gear=gear, timestep_s=h)
+    charge = ((v - e) * h - ell * (i1 - i0)) / r  # the step's charge [C]; e_in = v * charge
+    tau = ell / r
+    i_inf = (v - e) / r
+    c = i0 - i_inf
+    decay1 = tau * (1.0 - np.exp(-h / tau))
+    decay2 = 0.5 * tau * (1.0 - np.exp(-2.0 * h / tau))
+    copper = r * (i_inf**2 * h + 2.0 * i_inf * c * decay1 + c**2 * decay2)
+    magnetic = 0.5 * ell * (i1**2 - i0**2)
+    return {"input": e_in, "copper": copper, "magnetic": magnetic, "shaft": e * charge}
+
+
+def arm_terms(tr: Trace) -> dict[str, float]:
+    """Arm energies over the run [J] (steps 0 .. n-2, so that x_{k+1} is recorded)."""
+    h = tr.scenario.timestep_s
+    vbar = 0.5 * (tr.qvel_before + tr.qvel_after)[:-1]
+    damping = mjcompat.joint_damping(tr.arm.model)
+    pe, ke = tr.energy_J[:, 0], tr.energy_J[:, 1]
+    return {
+        "shaft": float(h * np.sum(tr.qfrc_actuator[:-1] * vbar)),
+        "kinetic": float(ke[-1] - ke[0]),
+        "potential": float(pe[-1] - pe[0]),
+        "viscous": float(h * np.sum(damping * vbar * vbar)),
+        "contact": float(h * np.sum(tr.qfrc_constraint[:-1] * vbar)),
+    }
+
+
+def _arm_gap(terms: dict[str, float]) -> float:
+    return terms["shaft"] - (terms["kinetic"] + terms["potential"] + terms["viscous"] - terms["contact"])
+
+
+def run(*, quick: bool) -> Section:
+    """The energy family: the braced paper case (mu = 0.5) at h and h / 2."""
+    r = RUNS[quick]
+    base = Scenario(duration_s=r["duration_s"])
+    tr = record(base)
+    tr_half = record(base.replace(timestep_s=base.timestep_s / 2))
+    mt = {k: v.sum(axis=0) for k, v in motor_terms(tr).items()}
+    motor_gap = mt["input"] - mt["copper"] - mt["magnetic"] - mt["shaft"]
+    total_in = float(mt["input"].sum())
+    at, at_half = arm_terms(tr), arm_terms(tr_half)
+    gap, gap_half = _arm_gap(at), _arm_gap(at_half)
+    shaft_e = float(mt["shaft"].sum())
+    checks = [
+        Check("energy.motor.closure_fraction", "max over motors of |input - copper - magnetic - shaft| / total "
+              "electrical input: MuJoCo's current update is the exact solution of the motor equation",
+              float(np.max(np.abs(motor_gap)) / abs(total_in)), "-", tolerance=MOTOR_TOL),
+        Check("energy.motor.input_J", "electrical input of all motors, E_sum(T)", total_in, "J"),
+        Check("energy.arm.closure_fraction", "|shaft work - (dKE + dPE + viscous - contact work)| / shaft work",
+              abs(gap) / abs(at["shaft"]), "-", tolerance=CLOSURE_TOL),
+        Check("energy.arm.gap_J", "arm balance gap at h", gap, "J"),
+        Check("energy.arm.gap_half_step_J", "arm balance gap at h / 2", gap_half, "J"),
+        Check("energy.arm.order_error", "|gap(h/2) / gap(h) - 1/2|: the gap is the first-order integrator's",
+              abs(gap_half / gap - 0.5), "-", tolerance=ORDER_TOL),
+        Check("energy.shaft.electrical_vs_mechanical_fraction", "|motor shaft work (e I) - arm shaft work "
+              "(qfrc_actuator . qdot)| / arm shaft work: the same power sampled at different instants of a step",
+              abs(shaft_e - at["shaft"]) / abs(at["shaft"]), "-", tolerance=CLOSURE_TOL),
+    ]
+    names = ("input", "copper", "magnetic", "shaft")
+    motor_table = Table("Motor energies over the run [J]", ("motor", *names, "input - rest"),
+                        tuple((f"motor {i + 1}", *(float(mt[n][i]) for n in names), float(motor_gap[i]))
+                              for i in range(len(motor_gap))))
+    arm_names = ("shaft", "kinetic", "potential", "viscous", "contact")
+    arm_table = Table("Arm energies over the run [J]", ("h [s]", *arm_names, "gap"),
+                      tuple((t.scenario.timestep_s, *(a[n] for n in arm_names), _arm_gap(a))
+                            for t, a in ((tr, at), (tr_half, at_half))))
+    e_steps = motor_terms(tr)
+    fig, (ax,) = new_figure(rows=1, height=3.4)
+    for name in names:
+        ax.plot(tr.t_s, np.cumsum(e_steps[name].sum(axis=1)), label=f"{name} (all motors)")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("cumulative energy [J]")
+    ax.legend(fontsize=8)
+    plot = Plot("Where the electrical energy goes", figure_png(fig),
+                "Cumulative input, copper loss, magnetic energy and shaft work of the four motors, braced paper case.")
+    explanation = (
+        "Motors: within a step MuJoCo holds v and the back-EMF and integrates the winding current exactly, so "
+        "input = copper loss + magnetic energy + shaft work closes to round-off when the copper loss is the "
+        "integral of the exponential current started at I_k and the input uses MuJoCo's I_{k+1}.",
+        "Arm: shaft work = d(kinetic + potential) + viscous loss - contact work. The step is semi-implicit (first "
+        "order): forces of x_k, damping at v_{k+1}, positions advanced with v_{k+1}; any quadrature of the powers "
+        "therefore closes only to O(h). The report runs the case again at h / 2 and the gap halves.",
+        "Motor shaft work e Q (back-EMF of x_k times the step's charge) and arm shaft work (k K I_{k+1} at the "
+        "mean velocity) are the same power sampled at different instants of the step; they too differ by O(h).",
+    )
+    return Section("energy", "Energy balance", explanation, tuple(checks), (plot,), (motor_table, arm_table))
