@@ -116,6 +116,8 @@ def parse_values(text: str, *, name: str) -> tuple[float, ...]:
         values = tuple(float(p) for p in text.split(","))
         if not all(math.isfinite(v) for v in values):
             raise ValueError
+    except ScenarioError:
+        raise  # a specific message (it is also a ValueError)
     except ValueError:
         raise ScenarioError(f"{name}: cannot read {text!r}; give {forms}") from None
     if len(set(values)) != len(values):

@@ -47,9 +47,18 @@ def test_parse_values_lists_and_inclusive_ranges():
     assert parse_values("0.5:0.5:0.1", name="x") == (0.5,)
 
 
-@pytest.mark.parametrize("text", ["", "1.0:0.2:0.05", "0.2:1.0:0", "0.2:1.0:-0.1", "a,b", "0.2:1.0", "0.2,0.2", "nan"])
-def test_parse_values_rejects(text):
-    with pytest.raises(ScenarioError, match="--braces"):
+@pytest.mark.parametrize(("text", "reason"), [
+    ("", "is empty"),
+    ("1.0:0.2:0.05", "is reversed"),
+    ("0.2:1.0:0", "must be > 0"),
+    ("0.2:1.0:-0.1", "must be > 0"),
+    ("a,b", "cannot read"),
+    ("0.2:1.0", "cannot read"),
+    ("0.2,0.2", "repeats a value"),
+    ("nan", "cannot read"),
+])
+def test_parse_values_rejects(text, reason):
+    with pytest.raises(ScenarioError, match=f"--braces.*{reason}"):
         parse_values(text, name="--braces")
 
 
