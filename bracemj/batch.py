@@ -30,7 +30,6 @@ adds a body), and within a group each simulation runs on its own compiled model
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -41,11 +40,11 @@ from mujoco import batch as mjbatch
 
 from bracemj import mjcompat
 from bracemj.controller import ControlParams, control_law, products_from_arrays, torque
-from bracemj.energy import step_energy
 from bracemj.errors import ModelError, ScenarioError
 from bracemj.model import Arm, build_model
-from bracemj.scenario import SETTLE_TIME_S, Scenario
-from bracemj.simulate import CHECK_EVERY_STEPS, versions
+from bracemj.scenario import Scenario
+from bracemj.simulate import CHECK_EVERY_STEPS
+from bracemj.summary import RunningSummary, motor_constants
 from bracemj.trajectory import Circle
 
 #: The scenario fields :func:`bracemj.model.apply_scenario` reads: scenarios equal on these
@@ -248,10 +247,7 @@ class BatchEngine:
             radius_m=_stack([s.radius_m for s in self.scenarios]),
             period_s=_stack([s.period_s for s in self.scenarios]),
         )
-        self._motor = {
-            name: np.stack([getattr(a, name) for a in self.arms])
-            for name in ("resistance_ohm", "inductance_H", "motorconst_Nm_per_A", "gear")
-        }
+        self._motor = motor_constants(self.arms)
         self._kv = np.stack([a.voltage_gain_V_per_Nm for a in self.arms])
         self._groups = self._make_groups()
 
@@ -292,7 +288,7 @@ class BatchEngine:
             E* window), ``diverged_s`` and ``diverged_cause``.
         """
         n, nv, steps, h = self.n, self.nv, self.steps, self.h
-        acc = _Accumulator(n=n, nu=nv, h=h, brace_y_m=np.array([s.brace_y_m for s in self.scenarios]))
+        acc = RunningSummary(n=n, nu=nv, h=h, brace_y_m=np.array([s.brace_y_m for s in self.scenarios]))
         block = min(BLOCK_STEPS, steps)
         rec = {
             "volt": np.zeros((block, n, nv)),
@@ -337,7 +333,7 @@ class BatchEngine:
             self._check(warn0, acc, steps * h)
         return acc.summaries(self.scenarios, self.arms, steps=steps)
 
-    def _step(self, buf: dict[str, np.ndarray], rec: dict[str, np.ndarray], i: int, acc: _Accumulator, *,
+    def _step(self, buf: dict[str, np.ndarray], rec: dict[str, np.ndarray], i: int, acc: RunningSummary, *,
               time_s: float) -> None:
         for name in _GATHERED:
             self._gather(name, buf[name])
@@ -378,7 +374,7 @@ class BatchEngine:
         rec["found"][i] = sens[:, self._found]
         rec["normal"][i] = sens[:, self._fn]
 
-    def _check(self, warn0: list[np.ndarray], acc: _Accumulator, time_s: float) -> None:
+    def _check(self, warn0: list[np.ndarray], acc: RunningSummary, time_s: float) -> None:
         for g, w0 in zip(self._groups, warn0, strict=True):
             rose = (mjcompat.batch_warning_counts(g.batch.warning) != w0)
             for j in np.flatnonzero(rose.any(axis=1)):
@@ -386,124 +382,6 @@ class BatchEngine:
                 if not acc.diverged[sim]:
                     names = [mjcompat.WARNING_NAMES[w] for w in np.flatnonzero(rose[j])]
                     acc.diverge(np.array([sim]), time_s=time_s, cause=f"MuJoCo warning {', '.join(names)}")
-
-
-class _Accumulator:
-    """On-the-fly reductions of the recorded blocks into the summary figures."""
-
-    def __init__(self, *, n: int, nu: int, h: float, brace_y_m: np.ndarray) -> None:
-        self.h = h
-        self.brace_y_m = brace_y_m
-        self.energy = np.zeros((n, nu))
-        self.energy_late = np.zeros((n, nu))
-        self.err_max = np.full(n, -np.inf)
-        self.err_sq = np.zeros(n)
-        self.normal_sum = np.zeros(n)
-        self.normal_min = np.full(n, np.inf)
-        self.late_steps = 0
-        self.made = np.full(n, -1)
-        self.lost_steps = np.zeros(n, dtype=int)
-        self.lost_late_steps = np.zeros(n, dtype=int)
-        self.lost_first = np.full(n, -1)
-        self.drift_max = np.zeros(n)
-        self.diverged = np.zeros(n, dtype=bool)
-        self.count = 0  # how many have diverged
-        self.diverged_s = np.full(n, np.nan)
-        self.diverged_cause: list[str | None] = [None] * n
-
-    def diverge(self, sims: np.ndarray, *, time_s: float, cause: str) -> None:
-        """Mark simulations as diverged (first cause kept); they stop stepping."""
-        for s in sims:
-            if not self.diverged[s]:
-                self.diverged[s] = True
-                self.count += 1
-                self.diverged_s[s] = time_s
-                self.diverged_cause[s] = cause
-
-    def reduce(self, rec: dict[str, np.ndarray], *, k0: int, count: int, motor: dict[str, np.ndarray]) -> None:
-        """Fold steps k0 .. k0 + count - 1 of the block into the running figures."""
-        h = self.h
-        e = step_energy(
-            voltage_V=rec["volt"][:count], current_before_A=rec["cur"][:count], current_after_A=rec["cur"][1:count + 1],
-            joint_velocity_rad_per_s=rec["qvel"][:count], resistance_ohm=motor["resistance_ohm"][None],
-            inductance_H=motor["inductance_H"][None], motorconst_Nm_per_A=motor["motorconst_Nm_per_A"][None],
-            gear=motor["gear"][None], timestep_s=h,
-        )
-        self.energy += e.sum(axis=0)
-        t = (k0 + np.arange(count)) * h
-        late = t >= SETTLE_TIME_S - 0.5 * h
-        normal = np.where(rec["found"][:count] > 0, rec["normal"][:count], 0.0)
-        if late.any():
-            self.energy_late += e[late].sum(axis=0)
-            err = rec["err"][:count][late]
-            self.err_max = np.maximum(self.err_max, err.max(axis=0))
-            self.err_sq += (err * err).sum(axis=0)
-            self.normal_sum += normal[late].sum(axis=0)
-            self.normal_min = np.minimum(self.normal_min, normal[late].min(axis=0))
-            self.late_steps += int(late.sum())
-        touching = normal > 0.0
-        steps = k0 + np.arange(count)[:, None]
-        first_touch = np.where(touching.any(axis=0), k0 + np.argmax(touching, axis=0), -1)
-        self.made = np.where((self.made < 0) & (first_touch >= 0), first_touch, self.made)
-        lost = (~touching) & (self.made >= 0) & (steps >= self.made)
-        first_lost = np.where(lost.any(axis=0), k0 + np.argmax(lost, axis=0), -1)
-        self.lost_first = np.where((self.lost_first < 0) & (first_lost >= 0), first_lost, self.lost_first)
-        self.lost_steps += lost.sum(axis=0)
-        self.lost_late_steps += lost[late].sum(axis=0)
-        self.drift_max = np.maximum(self.drift_max, np.abs(rec["elbow_y"][:count] - self.brace_y_m).max(axis=0))
-        bad = ~(np.isfinite(rec["volt"][:count]).all(axis=2) & np.isfinite(rec["cur"][1:count + 1]).all(axis=2))
-        for s in np.flatnonzero(bad.any(axis=0) & ~self.diverged):
-            self.diverge(np.array([s]), time_s=float((k0 + np.argmax(bad[:, s])) * h), cause="non-finite state")
-
-    def summaries(self, scenarios: Sequence[Scenario], arms: Sequence[Arm], *, steps: int) -> list[dict[str, Any]]:
-        """One summary dict per simulation, keys as in :func:`bracemj.simulate.simulate`."""
-        h = self.h
-        out = []
-        has_late = self.late_steps > 0
-        for i, (sc, arm) in enumerate(zip(scenarios, arms, strict=True)):
-            braced = sc.braced
-            never = self.made[i] < 0
-            lost_steps = steps if (braced and never) else int(self.lost_steps[i])
-            lost_late = self.late_steps if never else int(self.lost_late_steps[i])
-            lost_s = float(lost_steps * h) if braced else 0.0
-            first_lost = 0 if never else int(self.lost_first[i])
-
-            def late(x, i=i):
-                return float(x[i]) if has_late else None
-
-            diverged = bool(self.diverged[i])
-            status = "diverged" if diverged else ("contact-lost" if lost_s > 0 else "ok")
-
-            def unless_diverged(x, diverged=diverged):
-                return None if diverged else x
-
-            out.append({
-                "status": status,
-                "energy_J": unless_diverged(float(self.energy[i].sum())),
-                "energy_after_3s_J": unless_diverged(float(self.energy_late[i].sum()) if has_late else None),
-                "energy_per_motor_J": unless_diverged(self.energy[i].tolist()),
-                "energy_per_motor_after_3s_J": unless_diverged(self.energy_late[i].tolist() if has_late else None),
-                "hand_error_max_after_3s_m": unless_diverged(late(self.err_max)),
-                "hand_error_rms_after_3s_m": unless_diverged(
-                    math.sqrt(self.err_sq[i] / self.late_steps) if has_late else None),
-                "normal_force_mean_after_3s_N": unless_diverged(
-                    float(self.normal_sum[i] / self.late_steps) if braced and has_late else None),
-                "normal_force_min_after_3s_N": unless_diverged(late(self.normal_min) if braced else None),
-                "contact_lost_s": lost_s if braced else None,
-                "contact_lost_after_3s_s": float(lost_late * h) if braced else None,
-                "contact_lost_first_s": float(first_lost * h) if braced and lost_s > 0 else None,
-                "contact_made_s": float(self.made[i] * h) if braced and not never else None,
-                "elbow_drift_max_m": unless_diverged(float(self.drift_max[i])),
-                "diverged_s": float(self.diverged_s[i]) if diverged else None,
-                "diverged_cause": self.diverged_cause[i],
-                "trajectory_reachable": sc.trajectory_reachable(),
-                "steps": int(steps),
-                "timestep_s": h,
-                "model_sha256": arm.xml_sha256,
-                "scenario": sc.to_dict(),
-                "versions": versions(),
-            })
-        return out
 
 
 def engine_key(scenario: Scenario) -> tuple:

@@ -41,7 +41,6 @@ class ClosedLoop:
         circle: The hand's target circle.
         command: The :class:`~bracemj.controller.Command` of the last step.
         target: The target (y, z, vy, vz) of the last step [m, m/s].
-        b_tau: B tau for the torque applied in the last step [m/s^2].
     """
 
     def __init__(self, arm: Arm, scenario: Scenario, *, data: mujoco.MjData | None = None) -> None:
@@ -64,7 +63,6 @@ class ClosedLoop:
         self._warnings = mjcompat.warning_counts(self.data)
         self.command: Command | None = None
         self.target: tuple[float, float, float, float] | None = None
-        self.b_tau = float("nan")
 
     @property
     def b(self) -> np.ndarray:
@@ -85,9 +83,7 @@ class ClosedLoop:
 
     def reset(self) -> None:
         """Back to the scenario's initial posture, zero velocity and current, t = 0."""
-        mujoco.mj_resetData(self.arm.model, self.data)
-        self.data.qpos[:] = self.scenario.initial_q()
-        mujoco.mj_forward(self.arm.model, self.data)
+        initial_data(self.arm, self.scenario, data=self.data)
         self._warnings = mjcompat.warning_counts(self.data)
 
     def step(self) -> Command:
@@ -119,7 +115,7 @@ class ClosedLoop:
     def eq1_normal_force(self) -> float:
         """Eq. 1's normal force [N] from the torque applied in the last step (qfrc_actuator)."""
         cmd = self.command
-        self.b_tau = b_tau = float(np.dot(self._u[_B], self.data.qfrc_actuator))
+        b_tau = float(np.dot(self._u[_B], self.data.qfrc_actuator))
         return eq1_normal_force(a=cmd.a, A=cmd.A, b_tau=b_tau)
 
     def check(self, messages: list[str] | None = None, *, time_s: float | None = None) -> None:

@@ -182,9 +182,18 @@ def build_model(scenario: Scenario, *, scene: Path | None = None) -> Arm:
     return compile_arm(apply_scenario(load_spec(scene), scenario))
 
 
-def initial_data(arm: Arm, scenario: Scenario) -> mujoco.MjData:
-    """MjData at the scenario's initial posture, zero velocity and zero current, forwarded."""
-    data = mujoco.MjData(arm.model)
+def initial_data(arm: Arm, scenario: Scenario, *, data: mujoco.MjData | None = None) -> mujoco.MjData:
+    """MjData at the scenario's initial posture, zero velocity and zero current, t = 0, forwarded.
+
+    Args:
+        arm: The compiled model.
+        scenario: Gives the initial posture.
+        data: An MjData of ``arm.model`` to reset in place (default: a new one).
+    """
+    if data is None:
+        data = mujoco.MjData(arm.model)
+    else:
+        mujoco.mj_resetData(arm.model, data)
     data.qpos[:] = scenario.initial_q()
     mujoco.mj_forward(arm.model, data)
     return data

@@ -12,22 +12,17 @@ from typing import Any
 
 import numpy as np
 
-from bracemj import __version__, mjcompat
+from bracemj import mjcompat
 from bracemj.atomic import atomic_path, atomic_write_bytes
-from bracemj.energy import step_energy
 from bracemj.errors import ContactLostWarning, SimulationDiverged
 from bracemj.loop import ClosedLoop
 from bracemj.model import Arm, build_model
 from bracemj.scenario import SETTLE_TIME_S, Scenario
+from bracemj.summary import RunningSummary, motor_constants
 
 #: MuJoCo's warning counters are checked every this many steps (a divergence is reported
 #: within this many steps of its time).
 CHECK_EVERY_STEPS = 10
-
-
-def versions() -> dict[str, str]:
-    """Versions of bracemj, mujoco and numpy."""
-    return {"bracemj": __version__, "mujoco": mjcompat.MUJOCO_VERSION, "numpy": np.__version__}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,56 +137,30 @@ def _result(
     elbow = sens[:, sl["elbow_pos"]][:, 1:]
     hand = sens[:, sl["hand_pos"]][:, 1:]
     contact = sens[:, sl["elbow_contact"]]
-    normal = np.where(contact[:, 0] > 0, contact[:, 1], 0.0)
-    cur_before = np.vstack([np.zeros((1, cur.shape[1])), cur[:-1]])
-    e_step = step_energy(
-        voltage_V=volt, current_before_A=cur_before, current_after_A=cur, joint_velocity_rad_per_s=qdot,
-        resistance_ohm=arm.resistance_ohm, inductance_H=arm.inductance_H,
-        motorconst_Nm_per_A=arm.motorconst_Nm_per_A, gear=arm.gear, timestep_s=h,
-    )
-    energy = np.cumsum(e_step, axis=0)
     err = np.hypot(targets[:, 0] - hand[:, 0], targets[:, 1] - hand[:, 1])
-    late = t >= SETTLE_TIME_S - 0.5 * h
-    has_late = bool(late.any())
-
-    def late_stat(fn, x):
-        return float(fn(x[late])) if has_late else None
-
-    # The elbow starts exactly on the table (distance 0), where MuJoCo's contact carries no
-    # force yet; contact is "made" at the first step with a positive normal force, and "lost"
-    # is every later step without one. A braced run that never makes contact loses it all.
-    touching = normal > 0.0
-    made = int(np.argmax(touching)) if touching.any() else n
-    lost = np.zeros(n, bool)
-    if scenario.braced:
-        lost[made:] = ~touching[made:]
-        lost[:made] = made == n
-    lost_s = float(lost.sum() * h)
-    summary: dict[str, Any] = {
-        "status": "contact-lost" if lost_s > 0 else "ok",
-        "energy_J": float(energy[-1].sum()),
-        "energy_after_3s_J": late_stat(np.sum, e_step.sum(axis=1)),
-        "energy_per_motor_J": energy[-1].tolist(),
-        "energy_per_motor_after_3s_J": e_step[late].sum(axis=0).tolist() if has_late else None,
-        "hand_error_max_after_3s_m": late_stat(np.max, err),
-        "hand_error_rms_after_3s_m": late_stat(lambda x: np.sqrt(np.mean(x * x)), err),
-        "normal_force_mean_after_3s_N": late_stat(np.mean, normal) if scenario.braced else None,
-        "normal_force_min_after_3s_N": late_stat(np.min, normal) if scenario.braced else None,
-        "eq1_residual_max_N": late_stat(np.max, np.abs(f_eq1 - normal)) if scenario.braced else None,
-        "eq1_residual_rms_N": late_stat(lambda x: np.sqrt(np.mean(x * x)), f_eq1 - normal) if scenario.braced else None,
-        "contact_lost_s": lost_s if scenario.braced else None,
-        "contact_lost_first_s": float(t[np.argmax(lost)]) if lost_s > 0 else None,
-        "contact_made_s": float(t[made]) if scenario.braced and made < n else None,
-        "elbow_drift_max_m": float(np.max(np.abs(elbow[:, 0] - scenario.brace_y_m))),
-        "trajectory_reachable": scenario.trajectory_reachable(),
-        "steps": int(n),
-        "timestep_s": h,
-        "wall_time_s": wall_s,
-        "model_sha256": arm.xml_sha256,
-        "scenario": scenario.to_dict(),
-        "versions": versions(),
+    # The whole recording is one block of RunningSummary (n = 1 run), as the batch folds its own.
+    block = {
+        "volt": volt[:, None],
+        "cur": np.concatenate([np.zeros((1, 1, cur.shape[1])), cur[:, None]]),
+        "qvel": qdot[:, None],
+        "err": err[:, None],
+        "found": contact[:, None, 0],
+        "normal": contact[:, None, 1],
+        "elbow_y": elbow[:, None, 0],
     }
-    if lost_s > 0:
+    running = RunningSummary(n=1, nu=cur.shape[1], h=h, brace_y_m=np.array([scenario.brace_y_m]))
+    e_step, normal = running.reduce(block, k0=0, count=n, motor=motor_constants([arm]))
+    e_step, normal = e_step[:, 0], normal[:, 0]
+    energy = np.cumsum(e_step, axis=0)
+    (summary,) = running.summaries([scenario], [arm], steps=n)
+    late = t >= SETTLE_TIME_S - 0.5 * h
+    residual = f_eq1[late] - normal[late]
+    braced_late = scenario.braced and bool(late.any())
+    summary["eq1_residual_max_N"] = float(np.max(np.abs(residual))) if braced_late else None
+    summary["eq1_residual_rms_N"] = float(np.sqrt(np.mean(residual * residual))) if braced_late else None
+    summary["wall_time_s"] = wall_s
+    lost_s = summary["contact_lost_s"]
+    if lost_s:
         warnings.warn(
             f"elbow contact lost for {lost_s:.3f} s of the braced run "
             f"(first at t = {summary['contact_lost_first_s']:.3f} s)",

@@ -8,25 +8,22 @@ import platform
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from bracemj import __version__, mjcompat
 from bracemj.atomic import atomic_write_text
 from bracemj.model import build_model
 from bracemj.scenario import Scenario
+from bracemj.summary import versions as run_versions
 from bracemj.validate.common import Check, Section
 
 
 def versions() -> dict[str, str]:
-    """Versions of bracemj, mujoco, numpy, pin (or "absent") and Python."""
+    """Versions of bracemj, mujoco, numpy (as in ``summary.json``), pin (or "absent") and Python."""
     try:
         import pinocchio
 
         pin = pinocchio.__version__
     except ImportError:
         pin = "absent"
-    return {"bracemj": __version__, "mujoco": mjcompat.MUJOCO_VERSION, "numpy": np.__version__, "pin": pin,
-            "python": platform.python_version()}
+    return {**run_versions(), "pin": pin, "python": platform.python_version()}
 
 
 def summary(sections: list[Section], *, quick: bool, wall_s: float, command: str) -> dict[str, Any]:
