@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bracemj.scenario import SETTLE_TIME_S
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
@@ -23,7 +25,7 @@ if TYPE_CHECKING:
 #: sliding run the elbow sticks until the moving set-point's PD force overcomes friction, at
 #: about 3 s; its window starts half a second later, past the stick-slip transition.
 RUNS: dict[bool, dict[str, float]] = {
-    False: {"duration_s": 10.0, "settle_s": 3.0, "slide_duration_s": 6.0, "slide_settle_s": 3.5},
+    False: {"duration_s": 10.0, "settle_s": SETTLE_TIME_S, "slide_duration_s": 6.0, "slide_settle_s": 3.5},
     True: {"duration_s": 2.0, "settle_s": 1.0, "slide_duration_s": 4.5, "slide_settle_s": 3.5},
 }
 
