@@ -2,7 +2,7 @@
 
 Every subcommand lives in a module that provides ``add_parser(subparsers)`` and sets
 ``run(args) -> int`` as the parser's default. Library code raises; this module alone prints
-one line and exits: 2 for bad input (:class:`~bracemj.errors.ScenarioError`,
+one line and exits: 2 for bad input (:class:`~bracemj.errors.CaseError`,
 :class:`~bracemj.errors.ModelError`, unknown options), 1 for a simulation that diverged.
 """
 
@@ -15,7 +15,6 @@ import sys
 from collections.abc import Sequence
 
 from bracemj.errors import BracemjError, SimulationDiverged
-from bracemj.scenario import Scenario
 
 #: Subcommand modules, each with ``add_parser(subparsers)``.
 COMMAND_MODULES: tuple[str, ...] = ("bracemj.cli", "bracemj.cli_sweep", "bracemj.cli_render", "bracemj.validate.cli")
@@ -32,88 +31,142 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_BAD_INPUT)
 
 
-def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
-    """The scenario options shared by ``simulate``, ``render`` and ``view``."""
-    d = Scenario()
-    g = parser.add_argument_group("scenario (defaults: the paper's Sec. 4.1 braced case)")
-    g.add_argument("--free", action="store_true", help="no table: the unbraced arm, v = K_v l")
-    g.add_argument("--load", type=float, default=d.load_kg, metavar="KG", help="hand load M [kg] (>= 0)")
-    g.add_argument("--center", type=float, nargs=2, default=d.center_m, metavar=("Y", "Z"),
-                   help="trajectory centre [m] (default 0.9 0.5)")
-    g.add_argument("--radius", type=float, default=d.radius_m, metavar="M", help="trajectory radius [m]")
-    g.add_argument("--period", type=float, default=d.period_s, metavar="S", help="trajectory period [s]")
-    g.add_argument("--brace", type=float, default=d.brace_y_m, metavar="Y",
-                   help="bracing position y_d2 = y_2(0) [m] (default 0.4)")
-    g.add_argument("--hand0", type=float, nargs=2, default=None, metavar=("Y", "Z"),
-                   help="initial hand position [m] (default: the centre)")
-    g.add_argument("--force", type=float, default=d.force_N, metavar="N", help="desired normal force f_nd [N]")
-    g.add_argument("--duration", type=float, default=d.duration_s, metavar="S", help="simulated time [s]")
-    g.add_argument("--timestep", type=float, default=d.timestep_s, metavar="S", help="physics step [s]")
-    g.add_argument("--friction", type=float, default=d.table_friction, metavar="MU",
-                   help="table friction coefficient mu (0 = frictionless)")
-    g.add_argument("--controller-friction", type=float, default=d.controller_friction, metavar="K",
-                   help="the controller's sliding-friction K of Eq. 13, 0 <= K < 1")
-    g.add_argument("--reducer-side", choices=("rotor", "joint"), default=d.reducer_friction_side,
-                   help="where the reducer friction d_m acts (see README)")
+def add_case_arguments(parser: argparse.ArgumentParser) -> None:
+    """The case options shared by ``simulate``, ``validate``, ``render`` and ``view``: the case
+    and the overrides of its fields (each default: the case's own value)."""
+    g = parser.add_argument_group("case (default: the paper's Sec. 4.1 braced case; see 'bracemj cases')")
+    g.add_argument("--case", default="paper", metavar="NAME_OR_FILE",
+                   help="a shipped case name or a case file (.toml) (default: paper)")
+    g.add_argument("--free", action="store_true", help="no surfaces: the unbraced arm, v = K_v l")
+    g.add_argument("--load", type=float, default=None, metavar="KG", help="hand load M [kg] (>= 0)")
+    g.add_argument("--center", type=float, nargs="+", default=None, metavar="M",
+                   help="trajectory centre: Y Z (keeps the case's x) or X Y Z [m]")
+    g.add_argument("--radius", type=float, default=None, metavar="M", help="trajectory radius [m]")
+    g.add_argument("--period", type=float, default=None, metavar="S", help="trajectory period [s]")
+    g.add_argument("--brace", type=float, default=None, metavar="Y",
+                   help="first brace's target y [m], placed on its surface (paper: y_d2 = y_2(0))")
+    g.add_argument("--hand0", type=float, nargs="+", default=None, metavar="M",
+                   help="initial hand position: Y Z or X Y Z [m] (default: the centre)")
+    g.add_argument("--force", type=float, nargs="+", default=None, metavar="N",
+                   help="desired normal force f_nd [N]: one for every brace, or one per brace")
+    g.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time [s]")
+    g.add_argument("--timestep", type=float, default=None, metavar="S", help="physics step [s]")
+    g.add_argument("--friction", type=float, default=None, metavar="MU",
+                   help="every surface's friction coefficient mu (0 = frictionless)")
+    g.add_argument("--controller-friction", type=float, default=None, metavar="K",
+                   help="the controller's sliding-friction K of Eq. 13 for every brace, 0 <= K < 1")
+    g.add_argument("--reducer-side", choices=("rotor", "joint"), default=None,
+                   help="where the reducer friction d_m acts (see docs/parameters.md)")
 
 
-def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    """Build (and so validate) the scenario the shared options describe."""
-    return Scenario(
-        braced=not args.free,
-        load_kg=args.load,
-        center_m=tuple(args.center),
-        radius_m=args.radius,
-        period_s=args.period,
-        brace_y_m=args.brace,
-        hand0_m=None if args.hand0 is None else tuple(args.hand0),
-        force_N=args.force,
-        duration_s=args.duration,
-        timestep_s=args.timestep,
-        table_friction=args.friction,
-        controller_friction=args.controller_friction,
-        reducer_friction_side=args.reducer_side,
-    )
+def _point(values: list[float], *, base: tuple[float, float, float], option: str) -> tuple[float, float, float]:
+    if len(values) == 2:
+        return (base[0], values[0], values[1])
+    if len(values) == 3:
+        return tuple(values)  # type: ignore[return-value]
+    raise_bad_input(f"{option} takes Y Z or X Y Z [m], got {len(values)} numbers")
+    raise AssertionError  # unreachable: raise_bad_input raises
+
+
+def case_from_args(args: argparse.Namespace):
+    """Load the case and apply the override options (so validate them) before any work."""
+    from bracemj.case import load_case
+    from bracemj.surfaces import lift
+
+    case = load_case(args.case)
+    top: dict = {}
+    if args.free:
+        top["braced"] = False
+    for option, field in (("load", "load_kg"), ("duration", "duration_s"), ("timestep", "timestep_s"),
+                          ("reducer_side", "reducer_friction_side")):
+        if getattr(args, option) is not None:
+            top[field] = getattr(args, option)
+    if args.hand0 is not None:
+        top["hand0_m"] = _point(args.hand0, base=case.initial_hand_m, option="--hand0")
+    case = case.replace(**top) if top else case
+    traj: dict = {}
+    if args.center is not None:
+        traj["center_m"] = _point(args.center, base=case.trajectory.center_m, option="--center")
+    if args.radius is not None:
+        traj["radius_m"] = args.radius
+    if args.period is not None:
+        traj["period_s"] = args.period
+    case = case.replace_trajectory(**traj) if traj else case
+    if (args.brace is not None or args.force is not None) and not case.braces:
+        raise_bad_input(f"--brace and --force need a case with braces; case {case.name!r} has none")
+    if args.brace is not None:
+        b0 = case.braces[0]
+        target = lift(b0.surface, (b0.target_m[0], args.brace, b0.target_m[2]))
+        case = case.replace_brace(0, target_m=tuple(target.tolist()))
+    if args.force is not None:
+        forces = args.force * len(case.braces) if len(args.force) == 1 else args.force
+        if len(forces) != len(case.braces):
+            raise_bad_input(f"--force takes 1 or {len(case.braces)} values (one per brace), got {len(args.force)}")
+        for i, f in enumerate(forces):
+            case = case.replace_brace(i, force_N=f)
+    for option, field in (("friction", "friction"), ("controller_friction", "controller_friction")):
+        if getattr(args, option) is not None:
+            for i in range(len(case.braces)):
+                case = case.replace_brace(i, **{field: getattr(args, option)})
+    return case
+
+
+def add_cases_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``bracemj cases``."""
+    p = subparsers.add_parser("cases", help="list the shipped case files",
+                              description="List the shipped cases (use one with --case NAME, or give any case file).")
+    p.set_defaults(run=run_cases)
+
+
+def run_cases(args: argparse.Namespace) -> int:
+    """``bracemj cases``: one line per shipped case."""
+    from bracemj.case import load_case, shipped_cases
+
+    for name, path in shipped_cases().items():
+        case = load_case(name)
+        braces = ", ".join(f"{b.site} on a {b.surface.kind} at {b.force_N:g} N" for b in case.braces) or "free"
+        print(f"{name:22s} {len(case.joints)} joints, {braces}  ({path})")
+    return 0
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``bracemj simulate``."""
-    p = subparsers.add_parser("simulate", help="run one scenario and write summary.json, timeseries.npz",
-                              description="Run one scenario (default: the paper's braced case, 30 s).")
-    add_scenario_arguments(p)
+    p = subparsers.add_parser("simulate", help="run one case and write summary.json, timeseries.npz",
+                              description="Run one case (default: the paper's braced case, 30 s).")
+    add_case_arguments(p)
     p.add_argument("--out", default="bracemj_out", metavar="DIR", help="output folder (default: bracemj_out)")
     p.add_argument("--record-every", type=int, default=1, metavar="K",
                    help="keep every K-th step in timeseries.npz (the summary uses every step)")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of the text summary")
     p.set_defaults(run=run_simulate)
+    add_cases_parser(subparsers)
 
 
-def _human(summary: dict) -> str:
+def _human(summary) -> str:
     s = summary
-    sc = s["scenario"]
-    kind = "braced" if sc["braced"] else "free"
+    sc = s.scenario
+    kind = "braced" if sc["braced"] and sc["brace"] else "free"
     lines = [
-        f"{kind} arm, load {sc['load_kg']:g} kg, centre {tuple(sc['center_m'])} m, brace {sc['brace_y_m']:g} m, "
-        f"{sc['duration_s']:g} s at h = {sc['timestep_s']:g} s: {s['status']}",
-        f"  energy E_sum(T)          {s['energy_J']:10.1f} J   per motor "
-        + ", ".join(f"{e:.1f}" for e in s["energy_per_motor_J"]),
+        f"case {sc['name']}: {kind} arm, load {sc['load_kg']:g} kg, centre {tuple(sc['trajectory']['center_m'])} m, "
+        f"{sc['duration_s']:g} s at h = {sc['timestep_s']:g} s: {s.status}",
+        f"  energy E_sum(T)          {s.energy_J:10.1f} J   per motor " + ", ".join(f"{e:.1f}" for e in s.energy_per_motor_J),
     ]
-    if s["energy_after_3s_J"] is not None:
+    if s.energy_after_3s_J is not None:
         lines += [
-            f"  energy E*_sum (from 3 s) {s['energy_after_3s_J']:10.1f} J",
-            f"  hand error after 3 s     max {s['hand_error_max_after_3s_m']:.4f} m, "
-            f"rms {s['hand_error_rms_after_3s_m']:.4f} m",
+            f"  energy E*_sum (from 3 s) {s.energy_after_3s_J:10.1f} J",
+            f"  hand error after 3 s     max {s.hand_error_max_after_3s_m:.4f} m, rms {s.hand_error_rms_after_3s_m:.4f} m",
         ]
-        if sc["braced"]:
-            lines += [
-                f"  normal force after 3 s   mean {s['normal_force_mean_after_3s_N']:.2f} N (f_nd {sc['force_N']:g} N)",
-                f"  Eq. 1 residual after 3 s max {s['eq1_residual_max_N']:.4f} N, rms {s['eq1_residual_rms_N']:.4f} N",
-            ]
-    if sc["braced"]:
-        lines.append(f"  contact lost             {s['contact_lost_s']:.3f} s")
-    if not s["trajectory_reachable"]:
-        lines.append("  note: part of the target circle is out of reach of links 3-4 from this brace")
-    lines.append(f"  {s['steps']} steps in {s['wall_time_s']:.2f} s wall time")
+    for b in s.braces:
+        line = f"  brace {b.site:10s}         contact lost {b.contact_lost_s:.3f} s"
+        if b.normal_force_mean_after_3s_N is not None:
+            line += (f", f_n after 3 s mean {b.normal_force_mean_after_3s_N:.2f} N (f_nd {b.force_N:g} N), "
+                     f"Eq. 1 residual max {b.eq1_residual_max_N:.4f} N")
+        lines.append(line)
+    if s.rank_B_min is not None:
+        lines.append(f"  rank(B) min              {s.rank_B_min} (p = {len(s.braces)})")
+    if not s.trajectory_reachable:
+        lines.append("  note: part of the target circle is out of reach of the links beyond the last brace")
+    lines.append(f"  {s.steps} steps in {s.wall_time_s:.2f} s wall time")
     return "\n".join(lines)
 
 
@@ -124,15 +177,15 @@ def run_simulate(args: argparse.Namespace) -> int:
     from bracemj.errors import ContactLostWarning
     from bracemj.simulate import simulate
 
-    scenario = scenario_from_args(args)
+    case = case_from_args(args)
     if args.record_every < 1:
         raise_bad_input(f"--record-every must be >= 1, got {args.record_every}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ContactLostWarning)  # reported in the summary below
-        result = simulate(scenario, record_every=args.record_every)
+        result = simulate(case, record_every=args.record_every)
     out = result.save(args.out)
     if args.json:
-        print(json.dumps(result.summary, indent=2))
+        print(json.dumps(result.summary.to_dict(), indent=2))
     else:
         print(_human(result.summary))
         print(f"  wrote {out / 'summary.json'} and {out / 'timeseries.npz'}")
@@ -141,16 +194,16 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 def raise_bad_input(message: str) -> None:
     """Raise the error that the CLI reports as bad input (exit code 2)."""
-    from bracemj.errors import ScenarioError
+    from bracemj.errors import CaseError
 
-    raise ScenarioError(message)
+    raise CaseError(message)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The full ``bracemj`` parser with every registered subcommand."""
     from bracemj import __version__
 
-    parser = _Parser(prog="bracemj", description="MuJoCo simulation of the bracing manipulator (Kondo et al.).")
+    parser = _Parser(prog="bracemj", allow_abbrev=False, description="MuJoCo simulation of the bracing manipulator (Kondo et al.).")
     parser.add_argument("--version", action="version", version=f"bracemj {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True

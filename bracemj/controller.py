@@ -1,234 +1,212 @@
-"""The paper's controller, Eqs. 23-25, as a pure computation.
+"""The paper's controller for n joints and p braces (Eqs. 16-19, 23-25), a pure computation.
 
-State in, coefficients and diagnostics out; it never touches MjData. Every dynamic quantity
-comes from MuJoCo (see :mod:`bracemj.simulate` and :func:`products_from_arrays`):
+State in (:class:`State`: joint state, MuJoCo's bias forces, site positions and Jacobians,
+and M^-1 as an operator), torques, voltages and diagnostics out (:class:`Command`); it never
+touches MjData. Every array has a leading batch axis (n runs), so one implementation serves
+the single run (n = 1), the batched engine and the viewer.
 
-- B = J_c M^-1 with M from MuJoCo's factorization (rotor inertia k^2 I_m included),
-- h + g + D qdot = qfrc_bias - qfrc_passive (joint damping D and reflected reducer friction),
-- J_c = dz_2/dq, the elbow's vertical Jacobian row (||dC/dr|| = 1 for C = z_2),
-- qdot^T (d^2 C / dq^2) qdot = Jdot_c qdot from ``mj_jacDot``.
+With J_i the translational Jacobian of brace i's site (3 x n), n_i the unit surface normal at
+it and H_i its curvature (:mod:`bracemj.surfaces`):
 
-Because B is 1 x 4, B^+ = B^T / (B B^T) and the command collapses to four coefficients on
-four row vectors:
+.. math::
+    J_c = [n_i^T J_i]_i,\\quad B = J_c M^{-1},\\quad
+    a = B(h + g + D\\dot q) - [n_i^T \\dot J_i \\dot q + \\dot r_i^T H_i \\dot r_i]_i,
+
+.. math::
+    A = B J_c^T - B J_t^T K,\\qquad A f_n = a - B\\tau \\;\\text{(Eq. 1)},
 
 .. math::
     \\tau = B^+(a - A f_{nd}) + (I - B^+ B)\\,l
-         = s\\,B^T + e_2\\,\\tilde j_{2y}^T + e_{4y}\\,j_{4y}^T + e_{4z}\\,j_{4z}^T,
-    \\qquad s = \\frac{a - A f_{nd} - B l}{B B^T},
+          = l + B^T (B B^T)^{-1} (a - A f_{nd} - B l),\\qquad v = K_v \\tau,
 
-with the null-space input of Eq. 24, :math:`l = \\tilde j_{2y}^T e_2 + J_4^T e_4`,
-:math:`e_2 = K_{p2y}(y_{d2} - y_2) - K_{d2y} \\dot y_2` and
-:math:`e_4 = K_{p4}(r_{d4} - r_4) + K_{d4}(\\dot r_{d4} - \\dot r_4)`. The voltage is
-Eq. 25, :math:`v = K_v \\tau`. For the free arm, :math:`\\tau = l`.
-
-The functions use only arithmetic on their arguments, so the same code serves one run
-(Python floats) and a batch of runs (numpy arrays of shape (n,)).
+where J_t holds t_i^T J_i with t_i the unit slip direction of a sliding brace (zero while it
+sticks, :data:`bracemj.case.STICK_SPEED_M_PER_S`), and l is the sum of the tasks' J^T e
+(:mod:`bracemj.tasks`). B B^T is solved by factorization, never inverted. For the free arm,
+tau = l.
 """
 
 from __future__ import annotations
 
-import dataclasses
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
 
-from bracemj.scenario import Scenario
+from bracemj.case import Case
+from bracemj.errors import CaseError
+from bracemj.surfaces import Surface
+from bracemj.tasks import Task
+
+#: A brace's row of B counts as independent while its singular value is above this fraction
+#: of the largest (rank(B) below p means a brace's force is not controllable).
+RANK_RTOL = 1e-6
+
+#: M^-1 applied to rows: (n, k, nv) -> (n, k, nv).
+MassSolver = Callable[[np.ndarray], np.ndarray]
 
 
-@dataclasses.dataclass(frozen=True)
-class ControlParams:
-    """Gains and set-points of Eqs. 23-25.
-
-    Attributes:
-        braced: Use the force law (True) or tau = l (False).
-        force_N: f_nd [N].
-        brace_y_m: y_d2 [m] (constant, so ydot_d2 = 0).
-        kp_hand_N_per_m: K_p4 [N/m].
-        kd_hand_Ns_per_m: K_d4 [N s/m].
-        kp_elbow_N_per_m: K_p2y [N/m].
-        kd_elbow_Ns_per_m: K_d2y [N s/m].
-        friction_K: K of Eq. 13 [-]; 0 drops the sliding-friction term from A.
-    """
-
-    braced: bool
-    force_N: float
-    brace_y_m: float
-    kp_hand_N_per_m: float
-    kd_hand_Ns_per_m: float
-    kp_elbow_N_per_m: float
-    kd_elbow_Ns_per_m: float
-    friction_K: float
-
-    @classmethod
-    def from_scenario(cls, scenario: Scenario) -> ControlParams:
-        """The controller settings of a scenario."""
-        return cls(
-            braced=scenario.braced,
-            force_N=scenario.force_N,
-            brace_y_m=scenario.brace_y_m,
-            kp_hand_N_per_m=scenario.kp_hand_N_per_m,
-            kd_hand_Ns_per_m=scenario.kd_hand_Ns_per_m,
-            kp_elbow_N_per_m=scenario.kp_elbow_N_per_m,
-            kd_elbow_Ns_per_m=scenario.kd_elbow_Ns_per_m,
-            friction_K=scenario.controller_friction,
-        )
-
-
-class Products(NamedTuple):
-    """Inner products at one state (floats, or arrays over a batch).
+class State(NamedTuple):
+    """What the engine measures at one instant (leading axis: runs).
 
     Attributes:
-        b_f: B (h + g + D qdot) [m/s^2].
-        b_b: B B^T [1/(kg^2 m^2)].
-        b_ez: B j_2z^T = M_c [1/kg].
-        b_ey: B j_2y^T [1/kg].
-        b_hy: B j_4y^T [1/kg].
-        b_hz: B j_4z^T [1/kg].
-        jdot_qdot: Jdot_c qdot = qdot^T (d^2 C/dq^2) qdot [m/s^2].
-        elbow_vy: ydot_2 [m/s].
-        elbow_vz: zdot_2 [m/s].
-        hand_vy: ydot_4 [m/s].
-        hand_vz: zdot_4 [m/s].
+        time_s: Simulation time t [s] (one value for the batch).
+        qpos: Joint positions q, (n, nv) [rad or m].
+        qvel: Joint velocities, (n, nv) [rad/s or m/s].
+        bias: h + g + D qdot = ``qfrc_bias - qfrc_passive``, (n, nv) [N m].
+        site_pos_m: Positions of the hand and brace sites (in that order), (n, 1 + p, 3) [m].
+        site_jac: Their translational Jacobians, (n, 1 + p, 3, nv) [m/rad].
+        brace_jdot_qvel: Jdot_i qdot of each brace site, (n, p, 3) [m/s^2].
     """
 
-    b_f: float
-    b_b: float
-    b_ez: float
-    b_ey: float
-    b_hy: float
-    b_hz: float
-    jdot_qdot: float
-    elbow_vy: float
-    elbow_vz: float
-    hand_vy: float
-    hand_vz: float
+    time_s: float
+    qpos: np.ndarray
+    qvel: np.ndarray
+    bias: np.ndarray
+    site_pos_m: np.ndarray
+    site_jac: np.ndarray
+    brace_jdot_qvel: np.ndarray
 
 
 class Command(NamedTuple):
-    """Output of :func:`control_law`.
+    """The controller's output (leading axis: runs).
 
     Attributes:
-        s: Coefficient of B^T [N kg m^2] (B is in 1/(kg m), so s B^T is in N m); 0 for the
-            free arm.
-        e_elbow: e_2, coefficient of j_2y^T [N].
-        e_hand_y: e_4y, coefficient of j_4y^T [N].
-        e_hand_z: e_4z, coefficient of j_4z^T [N].
-        A: A of Eq. 19 [1/kg] (nan for the free arm).
-        a: a of Eq. 17 [m/s^2] (nan for the free arm).
+        torque_Nm: Commanded joint torque tau, (n, nv) [N m].
+        voltage_V: Motor voltages v = K_v tau, (n, nv) [V].
+        B: J_c M^-1, (n, p, nv) [1/(kg m)].
+        a: a of Eq. 17, (n, p) [m/s^2].
+        A: A of Eq. 19, (n, p, p) [1/kg].
+        rank_B: Numerical rank of B (:data:`RANK_RTOL`), (n,).
+        hand_target_m: The hand's target r_d(t), (n, 3) [m].
+        hand_error_m: ||r_d - r|| along the hand task's axes, (n,) [m].
     """
 
-    s: float
-    e_elbow: float
-    e_hand_y: float
-    e_hand_z: float
-    A: float
-    a: float
+    torque_Nm: np.ndarray
+    voltage_V: np.ndarray
+    B: np.ndarray
+    a: np.ndarray
+    A: np.ndarray
+    rank_B: np.ndarray
+    hand_target_m: np.ndarray
+    hand_error_m: np.ndarray
 
 
-def control_law(
-    p: Products,
-    *,
-    elbow_y: float,
-    hand_y: float,
-    hand_z: float,
-    target: tuple[float, float, float, float],
-    params: ControlParams,
-) -> Command:
-    """Eqs. 23-24 in coefficient form (see the module docstring).
-
-    Args:
-        p: Inner products at the current state.
-        elbow_y: y_2 [m].
-        hand_y: y_4 [m].
-        hand_z: z_4 [m].
-        target: (y_d4, z_d4, ydot_d4, zdot_d4) [m, m, m/s, m/s].
-        params: Gains and set-points.
-
-    Returns:
-        The coefficients of tau on (B^T, j_2y^T, j_4y^T, j_4z^T) and A, a.
-    """
-    yd, zd, vyd, vzd = target
-    e2 = params.kp_elbow_N_per_m * (params.brace_y_m - elbow_y) - params.kd_elbow_Ns_per_m * p.elbow_vy
-    ehy = params.kp_hand_N_per_m * (yd - hand_y) + params.kd_hand_Ns_per_m * (vyd - p.hand_vy)
-    ehz = params.kp_hand_N_per_m * (zd - hand_z) + params.kd_hand_Ns_per_m * (vzd - p.hand_vz)
-    if not params.braced:
-        nan = float("nan")
-        return Command(0.0 * e2, e2, ehy, ehz, nan, nan)
-    big_a = p.b_ez - params.friction_K * sliding_b_jt(p) if params.friction_K else p.b_ez
-    a = p.b_f - p.jdot_qdot
-    b_l = e2 * p.b_ey + ehy * p.b_hy + ehz * p.b_hz
-    s = (a - big_a * params.force_N - b_l) / p.b_b
-    return Command(s, e2, ehy, ehz, big_a, a)
+def _stacked(cases: Sequence[Case], get: Callable[[Case], object]) -> np.ndarray:
+    return np.asarray([get(c) for c in cases], dtype=float)
 
 
-def sliding_b_jt(p: Products) -> float:
-    """B j_t^T with j_t^T = J_2^T rdot_2 / ||rdot_2|| (Eq. 6) [1/kg]; 0 while the elbow is still.
+class PaperController:
+    """Eqs. 23-25 for p braces and a list of tasks, over a batch of runs.
 
-    Eq. 6 is undefined at zero sliding speed; there the sliding law f_t = K f_n does not apply
-    (the contact sticks), so the friction term is dropped.
-    """
-    speed = np.hypot(p.elbow_vy, p.elbow_vz)
-    num = p.elbow_vy * p.b_ey + p.elbow_vz * p.b_ez
-    return np.divide(num, speed, out=np.zeros_like(speed, dtype=float), where=speed > 0.0)
-
-
-def eq1_normal_force(*, a: float, A: float, b_tau: float) -> float:
-    """Eq. 1 solved for the normal force from an applied torque: f_n = (a - B tau) / A [N].
-
-    Args:
-        a: a of Eq. 17 [m/s^2].
-        A: A of Eq. 19 [1/kg].
-        b_tau: B tau for the torque actually applied (``qfrc_actuator``) [m/s^2].
-    """
-    return (a - b_tau) / A
-
-
-def products_from_arrays(
-    *,
-    b: np.ndarray,
-    jac_elbow: np.ndarray,
-    jac_hand: np.ndarray,
-    jacdot_elbow: np.ndarray,
-    bias_minus_passive: np.ndarray,
-    qvel: np.ndarray,
-) -> Products:
-    """Inner products from full arrays over a leading batch axis.
-
-    Args:
-        b: B = j_2z M^-1, shape (n, nv).
-        jac_elbow: Elbow translational Jacobian, (n, 3, nv) [m/rad].
-        jac_hand: Hand translational Jacobian, (n, 3, nv) [m/rad].
-        jacdot_elbow: Its time derivative, (n, 3, nv) [m/(rad s)].
-        bias_minus_passive: qfrc_bias - qfrc_passive = h + g + D qdot, (n, nv) [N m].
-        qvel: Joint velocities, (n, nv) [rad/s].
-
-    Returns:
-        Products with fields of shape (n,).
+    Attributes:
+        braced: Force law on (True) or tau = l (False).
+        surfaces: The braces' surfaces (shared by the batch).
+        force_N: f_nd per run and brace, (n, p) [N].
+        friction_K: K of Eq. 19 per run and brace, (n, p) [-].
+        stick_speed_m_per_s: Per brace, (p,) [m/s].
+        tasks: The tasks whose J^T e make up l; the first is the hand's.
+        voltage_gain_V_per_Nm: K_v per run and motor, (n, nv) [V/(N m)].
     """
 
-    def dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        return np.einsum("ij,ij->i", x, y)
+    def __init__(self, *, braced: bool, surfaces: Sequence[Surface], force_N: np.ndarray, friction_K: np.ndarray,
+                 stick_speed_m_per_s: np.ndarray, tasks: Sequence[Task], voltage_gain_V_per_Nm: np.ndarray) -> None:
+        self.braced = braced
+        self.surfaces = tuple(surfaces)
+        self.force_N = np.asarray(force_N, dtype=float)
+        self.friction_K = np.asarray(friction_K, dtype=float)
+        self.stick_speed_m_per_s = np.asarray(stick_speed_m_per_s, dtype=float)
+        self.tasks = tuple(tasks)
+        self.voltage_gain_V_per_Nm = np.asarray(voltage_gain_V_per_Nm, dtype=float)
+        self._flat = all(s.flat for s in self.surfaces)
+        self._sliding = bool(np.any(self.friction_K > 0.0))
+        self._normals = np.asarray([s.normal for s in self.surfaces]) if self._flat and self.surfaces else None
 
-    return Products(
-        b_f=dot(b, bias_minus_passive),
-        b_b=dot(b, b),
-        b_ez=dot(b, jac_elbow[:, 2]),
-        b_ey=dot(b, jac_elbow[:, 1]),
-        b_hy=dot(b, jac_hand[:, 1]),
-        b_hz=dot(b, jac_hand[:, 2]),
-        jdot_qdot=dot(jacdot_elbow[:, 2], qvel),
-        elbow_vy=dot(jac_elbow[:, 1], qvel),
-        elbow_vz=dot(jac_elbow[:, 2], qvel),
-        hand_vy=dot(jac_hand[:, 1], qvel),
-        hand_vz=dot(jac_hand[:, 2], qvel),
-    )
+    @classmethod
+    def for_cases(cls, cases: Sequence[Case], *, tasks: Sequence[Task], voltage_gain_V_per_Nm: np.ndarray
+                  ) -> PaperController:
+        """The controller of runs that share an arm layout, braces' sites and surfaces."""
+        first = cases[0]
+        surfaces = [b.surface for b in first.active_braces]
+        for c in cases[1:]:
+            if c.braced != first.braced or [b.surface for b in c.active_braces] != surfaces:
+                raise CaseError("one controller batch needs the same braced flag and surfaces in every run")
+        p = len(surfaces)
+        return cls(
+            braced=first.braced and p > 0,
+            surfaces=surfaces,
+            force_N=_stacked(cases, lambda c: [b.force_N for b in c.active_braces]).reshape(len(cases), p),
+            friction_K=_stacked(cases, lambda c: [b.controller_friction for b in c.active_braces]).reshape(
+                len(cases), p),
+            stick_speed_m_per_s=np.asarray([b.stick_speed_m_per_s for b in first.active_braces], dtype=float),
+            tasks=tasks,
+            voltage_gain_V_per_Nm=voltage_gain_V_per_Nm,
+        )
+
+    @property
+    def p(self) -> int:
+        """Number of braces under force control."""
+        return len(self.surfaces) if self.braced else 0
+
+    def normals(self, brace_pos_m: np.ndarray) -> np.ndarray:
+        """Unit surface normals at the brace sites, (n, p, 3) [-]."""
+        if self._normals is not None:
+            return np.broadcast_to(self._normals, brace_pos_m.shape)
+        return np.stack([s.normal_at(brace_pos_m[:, i]) for i, s in enumerate(self.surfaces)], axis=1)
+
+    def __call__(self, state: State, solve_mass: MassSolver) -> Command:
+        """One evaluation of the law at ``state``."""
+        qvel = state.qvel
+        rdot = np.matmul(state.site_jac, qvel[:, None, :, None])[..., 0]        # (n, 1 + p, 3)
+        l = np.zeros_like(qvel)
+        for task in self.tasks:
+            rows, e = task.evaluate(state, rdot)
+            l += np.matmul(e[:, None, :], rows)[:, 0]
+        target, err = self.tasks[0].target_and_error(state)
+        if not self.braced:
+            nan = np.full((qvel.shape[0], 0), np.nan)
+            tau = l
+            return Command(tau, self.voltage_gain_V_per_Nm * tau, np.zeros((len(qvel), 0, qvel.shape[1])), nan,
+                           nan[..., None], np.zeros(len(qvel), dtype=int), target, err)
+        jb = state.site_jac[:, 1:]                                                # (n, p, 3, nv)
+        nrm = self.normals(state.site_pos_m[:, 1:])
+        jc = np.matmul(nrm[:, :, None, :], jb)[:, :, 0]                           # (n, p, nv)
+        b = solve_mass(jc)
+        b_jb = np.matmul(b[:, :, None, None, :], np.swapaxes(jb, -1, -2)[:, None])[:, :, :, 0]   # (n, p, p, 3)
+        big_a = np.matmul(b_jb, nrm[:, None, :, :, None])[..., 0]               # B J_c^T, (n, p, p)
+        if self._sliding:
+            big_a = big_a - np.matmul(b_jb, self._slip(nrm, rdot[:, 1:])[:, None, :, :, None])[..., 0] \
+                * self.friction_K[:, None, :]
+        a = np.matmul(b, state.bias[:, :, None])[..., 0] - np.sum(nrm * state.brace_jdot_qvel, axis=-1)
+        if not self._flat:
+            a = a - self._curvature(state.site_pos_m[:, 1:], rdot[:, 1:])
+        bbt = np.matmul(b, np.swapaxes(b, -1, -2))
+        rhs = a - np.matmul(big_a, self.force_N[:, :, None])[..., 0] - np.matmul(b, l[:, :, None])[..., 0]
+        s = np.linalg.solve(bbt, rhs[..., None])
+        tau = l + np.matmul(np.swapaxes(b, -1, -2), s)[..., 0]
+        return Command(tau, self.voltage_gain_V_per_Nm * tau, b, a, big_a, rank(bbt), target, err)
+
+    def _slip(self, nrm: np.ndarray, rdot: np.ndarray) -> np.ndarray:
+        """Unit slip directions t_i of sliding braces, zero for sticking ones, (n, p, 3) [-]."""
+        tangential = rdot - np.sum(rdot * nrm, axis=-1, keepdims=True) * nrm
+        speed = np.linalg.norm(tangential, axis=-1, keepdims=True)
+        sliding = speed > self.stick_speed_m_per_s[:, None]
+        return np.divide(tangential, speed, out=np.zeros_like(tangential), where=sliding)
+
+    def _curvature(self, pos: np.ndarray, rdot: np.ndarray) -> np.ndarray:
+        return np.stack([s.curvature_term(pos[:, i], rdot[:, i]) for i, s in enumerate(self.surfaces)], axis=1)
 
 
-def torque(cmd: Command, *, b: np.ndarray, jac_elbow: np.ndarray, jac_hand: np.ndarray) -> np.ndarray:
-    """Joint torque tau [N m], shape (n, nv), from a batched :class:`Command`."""
-    return (
-        np.asarray(cmd.s)[:, None] * b
-        + np.asarray(cmd.e_elbow)[:, None] * jac_elbow[:, 1]
-        + np.asarray(cmd.e_hand_y)[:, None] * jac_hand[:, 1]
-        + np.asarray(cmd.e_hand_z)[:, None] * jac_hand[:, 2]
-    )
+def rank(bbt: np.ndarray) -> np.ndarray:
+    """Numerical rank of B from B B^T, (n, p, p) -> (n,): singular values of B above
+    :data:`RANK_RTOL` of the largest."""
+    p = bbt.shape[-1]
+    if p == 1:
+        return (bbt[:, 0, 0] > 0.0).astype(int)
+    sv = np.sqrt(np.clip(np.linalg.eigvalsh(bbt), 0.0, None))
+    return np.sum(sv > RANK_RTOL * sv[:, -1:], axis=-1)
+
+
+def eq1_normal_force(command: Command, *, applied_torque_Nm: np.ndarray) -> np.ndarray:
+    """Eq. 1 solved for the normal forces from the torque actually applied: A f = a - B tau, (n, p) [N]."""
+    b_tau = np.matmul(command.B, applied_torque_Nm[:, :, None])[..., 0]
+    return np.linalg.solve(command.A, (command.a - b_tau)[..., None])[..., 0]

@@ -11,8 +11,13 @@ class BracemjError(Exception):
     """Base class of every error bracemj raises on purpose."""
 
 
-class ScenarioError(BracemjError, ValueError):
-    """A scenario input is out of range, not finite, or geometrically unreachable."""
+class CaseError(BracemjError, ValueError):
+    """A case input (case file, option or argument) is out of range, of the wrong type, not
+    finite, names something the model lacks, or is geometrically unreachable."""
+
+
+#: The former name of :class:`CaseError`, kept for code written against bracemj 0.1.
+ScenarioError = CaseError
 
 
 class ModelError(BracemjError):
@@ -31,6 +36,21 @@ class SimulationDiverged(BracemjError):
         super().__init__(message)
         self.time_s = time_s
         self.cause = cause
+
+
+class ControllabilityLost(BracemjError):
+    """rank(B) < p: a brace's normal force is no longer controllable (its row of B is a
+    combination of the others').
+
+    Attributes:
+        time_s: Simulation time [s].
+        rank: The numerical rank of B there.
+    """
+
+    def __init__(self, message: str, *, time_s: float, rank: int) -> None:
+        super().__init__(message)
+        self.time_s = time_s
+        self.rank = rank
 
 
 class ContactLostWarning(UserWarning):

@@ -77,7 +77,9 @@ def dcmotor_constants(model: mujoco.MjModel, actuator_id: int) -> dict[str, floa
         and ``damping_Nms`` rotor-side viscous friction [N m s/rad].
     """
     if model.actuator_dyntype[actuator_id] != mujoco.mjtDyn.mjDYN_DCMOTOR:
-        raise ValueError(f"actuator {actuator_id} is not a <dcmotor>")
+        from bracemj.errors import ModelError
+
+        raise ModelError(f"actuator {model.actuator(actuator_id).name!r} is not a <dcmotor>")
     resistance = float(model.actuator_gainprm[actuator_id, _GAIN_R])
     tau = float(model.actuator_dynprm[actuator_id, _DYN_TAU])
     return {
@@ -88,6 +90,33 @@ def dcmotor_constants(model: mujoco.MjModel, actuator_id: int) -> dict[str, floa
         "armature_kgm2": float(model.actuator_armature[actuator_id]),
         "damping_Nms": float(model.actuator_damping[actuator_id]),
     }
+
+
+def add_dcmotor(spec: mujoco.MjSpec, *, name: str, joint: str, resistance_ohm: float, motorconst_Nm_per_A: float,
+                inductance_H: float, gear: float, armature_kgm2: float, damping_Nms: float) -> None:
+    """Add a ``<dcmotor>`` on ``joint`` to ``spec``: voltage input, winding current as its
+    state (inductance L), joint torque k K I, back-EMF K k qdot, rotor inertia I_m and rotor-side
+    viscous friction d_m reflected by k^2 (MuJoCo 4.0's ``set_to_dcmotor``; the compiled
+    parameters equal those of the XML element, ``tests/test_model.py``)."""
+    actuator = spec.add_actuator(name=name, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    actuator.set_to_dcmotor(motorconst=[motorconst_Nm_per_A, 0.0], resistance=resistance_ohm,
+                            inductance=[inductance_H, 0.0])
+    actuator.gear[0] = gear
+    actuator.armature = armature_kgm2
+    actuator.damping[0] = damping_Nms
+
+
+#: ``intprm`` of a contact sensor reporting (found, force): data bits found | force, reduce
+#: none, one contact (MuJoCo 4.0's encoding of ``data="found force" num="1"``).
+_CONTACT_FOUND_FORCE = (3, 0, 1)
+
+
+def add_contact_sensor(spec: mujoco.MjSpec, *, name: str, geom1: str, geom2: str) -> None:
+    """Add a contact sensor between two geoms reporting (found, normal, tangent1, tangent2)
+    [-, N, N, N] in the contact frame."""
+    sensor = spec.add_sensor(name=name, type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=mujoco.mjtObj.mjOBJ_GEOM,
+                             objname=geom1, reftype=mujoco.mjtObj.mjOBJ_GEOM, refname=geom2)
+    sensor.intprm[:3] = _CONTACT_FOUND_FORCE
 
 
 def warning_counts(data: mujoco.MjData) -> np.ndarray:

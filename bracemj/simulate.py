@@ -1,4 +1,6 @@
-"""One run: the closed loop recorded at every step, exact energy integration and the :class:`Result`."""
+"""One run: the closed loop stepped to the end, reduced on the fly into the summary (exact
+energy, every step) and recorded every ``record_every``-th step, so memory is bounded by
+the recorded samples."""
 
 from __future__ import annotations
 
@@ -8,21 +10,23 @@ import os
 import time
 import warnings
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from bracemj import mjcompat
 from bracemj.atomic import atomic_path, atomic_write_bytes
+from bracemj.case import SETTLE_TIME_S, Case, paper_case
 from bracemj.errors import ContactLostWarning, SimulationDiverged
 from bracemj.loop import ClosedLoop
-from bracemj.model import Arm, build_model
-from bracemj.scenario import SETTLE_TIME_S, Scenario
-from bracemj.summary import RunningSummary, motor_constants
+from bracemj.model import Arm, build_model, check_arm
+from bracemj.summary import RunningSummary, RunSummary, motor_constants
 
 #: MuJoCo's warning counters are checked every this many steps (a divergence is reported
 #: within this many steps of its time).
 CHECK_EVERY_STEPS = 10
+#: Steps reduced into the summary at a time (the block's buffers are all a run holds beyond
+#: its recorded samples).
+BLOCK_STEPS = 1000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,157 +34,168 @@ class Result:
     """What one run produced.
 
     Attributes:
-        scenario: The inputs.
-        summary: The figures also written to ``summary.json`` (see README for every key).
-        series: Time series, name -> array; the first axis is time (every
-            ``record_every``-th step). Names carry units: ``t_s``, ``q_rad``,
-            ``qdot_rad_per_s``, ``current_A``, ``voltage_V``, ``power_W``, ``energy_J``
-            (cumulative per motor), ``hand_m``, ``target_m``, ``elbow_m``, ``hand_error_m``,
-            ``normal_force_N`` (MuJoCo), ``normal_force_eq1_N`` (Eq. 1 from the applied torque).
+        case: The inputs.
+        summary: The figures, also written to ``summary.json``.
+        series: Time series, name -> array, first axis time (every ``record_every``-th step):
+            ``t_s``, ``q_rad``, ``qdot_rad_per_s``, ``current_A``, ``voltage_V``,
+            ``torque_Nm`` (commanded), ``power_W``, ``energy_J`` (cumulative per motor),
+            ``hand_m``, ``target_m``, ``hand_error_m``, ``brace_m`` (n, p, 3),
+            ``normal_force_N`` (MuJoCo, (n, p)), ``tangential_force_N`` (MuJoCo, (n, p, 2)),
+            ``normal_force_eq1_N`` (Eq. 1 from the applied torque, (n, p)), ``rank_B``.
     """
 
-    scenario: Scenario
-    summary: dict[str, Any]
+    case: Case
+    summary: RunSummary
     series: dict[str, np.ndarray]
 
     def save(self, out_dir: str | os.PathLike[str]) -> Path:
-        """Write ``timeseries.npz`` and then ``summary.json`` into ``out_dir``, each atomically.
-
-        Each file is written to a temporary name in the same folder and renamed into place, so
-        a reader never sees a half-written file.
-        """
+        """Write ``timeseries.npz`` and then ``summary.json`` into ``out_dir``, each atomically."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         with atomic_path(out / "timeseries.npz") as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, **self.series)
         # The summary goes last: its presence means the run's outputs are complete.
-        atomic_write_bytes(out / "summary.json", (json.dumps(self.summary, indent=2) + "\n").encode())
+        text = json.dumps(self.summary.to_dict(), indent=2) + "\n"
+        atomic_write_bytes(out / "summary.json", text.encode())
         return out
 
 
-def simulate(scenario: Scenario | None = None, *, record_every: int = 1, arm: Arm | None = None) -> Result:
-    """Run one scenario to its end.
+class _Recorder:
+    """Per-step buffers of one block, the kept samples and the Eq. 1 residual statistics."""
+
+    def __init__(self, *, nu: int, p: int, block: int, record_every: int) -> None:
+        self.record_every = record_every
+        z = np.zeros
+        self.rec = {"volt": z((block, 1, nu)), "cur": z((block + 1, 1, nu)), "qvel": z((block, 1, nu)),
+                    "err": z((block, 1)), "found": z((block, 1, p)), "normal": z((block, 1, p)),
+                    "drift": z((block, 1, p)), "rank": z((block, 1), dtype=int)}
+        self.extra = {"q": z((block, nu)), "tau": z((block, nu)), "hand": z((block, 3)), "target": z((block, 3)),
+                      "brace": z((block, p, 3)), "tangential": z((block, p, 2)), "eq1": z((block, p))}
+        self.kept: dict[str, list[np.ndarray]] = {}
+        self.energy_total = np.zeros(nu)
+        self.res_max = np.zeros(p)
+        self.res_sq = np.zeros(p)
+        self.res_n = 0
+
+    def fold(self, running: RunningSummary, *, k0: int, count: int, motor, h: float, braced: bool) -> None:
+        rec, x = self.rec, self.extra
+        e, normal = running.reduce(rec, k0=k0, count=count, motor=motor)
+        energy = self.energy_total + np.cumsum(e[:, 0], axis=0)
+        self.energy_total = energy[-1].copy()
+        t = (k0 + np.arange(count)) * h
+        if braced:
+            late = t >= SETTLE_TIME_S - 0.5 * h
+            r = x["eq1"][:count][late] - normal[late, 0]
+            if r.size:
+                self.res_max = np.maximum(self.res_max, np.abs(r).max(axis=0))
+                self.res_sq += (r * r).sum(axis=0)
+                self.res_n += r.shape[0]
+        keep = (k0 + np.arange(count)) % self.record_every == 0
+        volt, cur = rec["volt"][:count, 0], rec["cur"][1:count + 1, 0]
+        samples = {
+            "t_s": t, "q_rad": x["q"][:count], "qdot_rad_per_s": rec["qvel"][:count, 0], "current_A": cur,
+            "voltage_V": volt, "torque_Nm": x["tau"][:count], "power_W": volt * cur, "energy_J": energy,
+            "hand_m": x["hand"][:count], "target_m": x["target"][:count], "hand_error_m": rec["err"][:count, 0],
+            "brace_m": x["brace"][:count], "normal_force_N": normal[:, 0],
+            "tangential_force_N": x["tangential"][:count], "normal_force_eq1_N": x["eq1"][:count],
+            "rank_B": rec["rank"][:count, 0],
+        }
+        for name, v in samples.items():
+            self.kept.setdefault(name, []).append(np.array(v[keep]))
+
+
+def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None = None) -> Result:
+    """Run one case to its end.
 
     Args:
-        scenario: What to run (default: the paper's Sec. 4.1 braced case).
-        record_every: Keep every k-th step in ``Result.series`` (the summary always uses
-            every step).
-        arm: A model already built for this scenario (default: built here).
+        case: What to run (default: the paper's Sec. 4.1 braced case).
+        record_every: Keep every k-th step in ``Result.series`` (the summary uses every step).
+        arm: A model already built for this case (checked: a model of another case is refused).
 
     Returns:
         The :class:`Result`.
 
     Raises:
-        SimulationDiverged: MuJoCo raised a warning (bad qacc, qpos, ...) or the state became
-            non-finite; the message names the time and the warning.
+        SimulationDiverged: MuJoCo raised a warning or the state became non-finite.
+        ControllabilityLost: rank(B) fell below p.
+        ModelError: ``arm`` was not built for ``case``.
     """
-    scenario = Scenario() if scenario is None else scenario
-    if not isinstance(record_every, int) or record_every < 1:
-        raise ValueError(f"record_every must be a whole number >= 1, got {record_every!r}")
-    arm = build_model(scenario) if arm is None else arm
-    loop = ClosedLoop(arm, scenario)
-    m, d = arm.model, loop.data
-    n = scenario.steps
-    h = scenario.timestep_s
-    sens = np.zeros((n, m.nsensordata))
-    cur = np.zeros((n, m.na))
-    volt = np.zeros((n, m.nu))
-    f_eq1 = np.full(n, np.nan)
-    targets = [None] * n
-    ctrl, act, sensordata = d.ctrl, d.act, d.sensordata
-    braced = scenario.braced
-    step, eq1, check = loop.step, loop.eq1_normal_force, loop.check
+    from bracemj.errors import CaseError
 
+    case = paper_case() if case is None else case
+    if isinstance(record_every, bool) or not isinstance(record_every, int) or record_every < 1:
+        raise CaseError(f"record_every must be a whole number >= 1, got {record_every!r}")
+    if arm is None:
+        arm = build_model(case)
+    else:
+        check_arm(arm, case)
+    loop = ClosedLoop(arm, case)
+    m, d = arm.model, loop.data
+    n, h = case.steps, case.timestep_s
+    braces = arm.braces if case.braced else ()
+    p, nu = len(braces), m.nu
+    block = min(BLOCK_STEPS, n)
+    recorder = _Recorder(nu=nu, p=p, block=block, record_every=record_every)
+    rec, x = recorder.rec, recorder.extra
+    running = RunningSummary(n=1, nu=nu, p=p, h=h)
+    motor = motor_constants([arm])
+    contact = [b.contact for b in braces]
+    targets = np.asarray([b.target_m for b in case.active_braces]).reshape(p, 3)
+    target_normals = np.asarray([b.surface.normal_at(np.asarray(b.target_m)) for b in case.active_braces]
+                                ).reshape(p, 3)
+    rec["cur"][0, 0] = d.act
     with mjcompat.captured_warnings() as messages:
         wall0 = time.perf_counter()
-        for k in range(n):
-            step()
-            sens[k] = sensordata
-            cur[k] = act
-            volt[k] = ctrl
-            targets[k] = loop.target
-            if braced:
-                f_eq1[k] = eq1()
-            if k % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
-                check(messages, time_s=(k + 1) * h)
-        check(messages, time_s=n * h)
+        k0 = 0
+        while k0 < n:
+            count = min(block, n - k0)
+            for i in range(count):
+                cmd = loop.step()
+                st = loop.last_state
+                rec["volt"][i, 0] = d.ctrl
+                rec["cur"][i + 1, 0] = d.act
+                rec["qvel"][i, 0] = st.qvel[0]
+                rec["err"][i, 0] = cmd.hand_error_m[0]
+                x["q"][i] = st.qpos[0]
+                x["tau"][i] = cmd.torque_Nm[0]
+                x["hand"][i] = st.site_pos_m[0, 0]
+                x["target"][i] = cmd.hand_target_m[0]
+                if p:
+                    sens = d.sensordata
+                    for j, sl in enumerate(contact):
+                        rec["found"][i, 0, j] = sens[sl.start]
+                        rec["normal"][i, 0, j] = sens[sl.start + 1]
+                        x["tangential"][i, j] = sens[sl.start + 2: sl.start + 4]
+                    pos = st.site_pos_m[0, 1:]
+                    x["brace"][i] = pos
+                    off = pos - targets
+                    tang = off - np.sum(off * target_normals, axis=1, keepdims=True) * target_normals
+                    rec["drift"][i, 0] = np.linalg.norm(tang, axis=1)
+                    rec["rank"][i, 0] = cmd.rank_B[0]
+                    x["eq1"][i] = loop.eq1_normal_force()
+                if (k0 + i) % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
+                    loop.check(messages, time_s=(k0 + i + 1) * h)
+            loop.check(messages, time_s=(k0 + count) * h)
+            recorder.fold(running, k0=k0, count=count, motor=motor, h=h, braced=p > 0)
+            if running.count:
+                t_bad = float(running.diverged_s[0])
+                raise SimulationDiverged(f"simulation diverged at t = {t_bad:.3f} s: non-finite state",
+                                         time_s=t_bad, cause="non-finite state")
+            rec["cur"][0] = rec["cur"][count]
+            k0 += count
         wall = time.perf_counter() - wall0
-    if not (np.isfinite(sens).all() and np.isfinite(cur).all()):
-        bad = int(np.argmin(np.isfinite(sens).all(axis=1) & np.isfinite(cur).all(axis=1)))
-        raise SimulationDiverged(
-            f"simulation diverged at t = {bad * h:.3f} s: non-finite state", time_s=bad * h, cause="non-finite state"
-        )
-    targets = np.array(targets)
-    return _result(scenario, arm, sens=sens, cur=cur, volt=volt, f_eq1=f_eq1, targets=targets,
-                   wall_s=wall, record_every=record_every)
-
-
-def _result(
-    scenario: Scenario,
-    arm: Arm,
-    *,
-    sens: np.ndarray,
-    cur: np.ndarray,
-    volt: np.ndarray,
-    f_eq1: np.ndarray,
-    targets: np.ndarray,
-    wall_s: float,
-    record_every: int,
-) -> Result:
-    sl = arm.sensor_slices
-    n = sens.shape[0]
-    h = scenario.timestep_s
-    t = np.arange(n) * h
-    q = sens[:, sl["q1"].start : sl["q4"].stop]
-    qdot = sens[:, sl["qdot1"].start : sl["qdot4"].stop]
-    elbow = sens[:, sl["elbow_pos"]][:, 1:]
-    hand = sens[:, sl["hand_pos"]][:, 1:]
-    contact = sens[:, sl["elbow_contact"]]
-    err = np.hypot(targets[:, 0] - hand[:, 0], targets[:, 1] - hand[:, 1])
-    # The whole recording is one block of RunningSummary (n = 1 run), as the batch folds its own.
-    block = {
-        "volt": volt[:, None],
-        "cur": np.concatenate([np.zeros((1, 1, cur.shape[1])), cur[:, None]]),
-        "qvel": qdot[:, None],
-        "err": err[:, None],
-        "found": contact[:, None, 0],
-        "normal": contact[:, None, 1],
-        "elbow_y": elbow[:, None, 0],
-    }
-    running = RunningSummary(n=1, nu=cur.shape[1], h=h, brace_y_m=np.array([scenario.brace_y_m]))
-    e_step, normal = running.reduce(block, k0=0, count=n, motor=motor_constants([arm]))
-    e_step, normal = e_step[:, 0], normal[:, 0]
-    energy = np.cumsum(e_step, axis=0)
-    (summary,) = running.summaries([scenario], [arm], steps=n)
-    late = t >= SETTLE_TIME_S - 0.5 * h
-    residual = f_eq1[late] - normal[late]
-    braced_late = scenario.braced and bool(late.any())
-    summary["eq1_residual_max_N"] = float(np.max(np.abs(residual))) if braced_late else None
-    summary["eq1_residual_rms_N"] = float(np.sqrt(np.mean(residual * residual))) if braced_late else None
-    summary["wall_time_s"] = wall_s
-    lost_s = summary["contact_lost_s"]
-    if lost_s:
-        warnings.warn(
-            f"elbow contact lost for {lost_s:.3f} s of the braced run "
-            f"(first at t = {summary['contact_lost_first_s']:.3f} s)",
-            ContactLostWarning,
-            stacklevel=3,
-        )
-    keep = slice(None, None, record_every)
-    series = {
-        "t_s": t[keep],
-        "q_rad": q[keep],
-        "qdot_rad_per_s": qdot[keep],
-        "current_A": cur[keep],
-        "voltage_V": volt[keep],
-        "power_W": (volt * cur)[keep],
-        "energy_J": energy[keep],
-        "hand_m": hand[keep],
-        "target_m": targets[keep, :2],
-        "elbow_m": elbow[keep],
-        "hand_error_m": err[keep],
-        "normal_force_N": normal[keep],
-        "normal_force_eq1_N": f_eq1[keep],
-    }
-    return Result(scenario=scenario, summary=summary, series=series)
+    (summary,) = running.summaries([case], [arm], steps=n)
+    summary.wall_time_s = wall
+    if p and recorder.res_n:
+        rms = np.sqrt(recorder.res_sq / recorder.res_n)
+        for j, b in enumerate(summary.braces):
+            b.eq1_residual_max_N = float(recorder.res_max[j])
+            b.eq1_residual_rms_N = float(rms[j])
+        summary.eq1_residual_max_N = float(recorder.res_max.max())
+        summary.eq1_residual_rms_N = float(np.sqrt(recorder.res_sq.sum() / (recorder.res_n * p)))
+    if summary.contact_lost_s:
+        warnings.warn(f"brace contact lost for {summary.contact_lost_s:.3f} s of the braced run "
+                      f"(first at t = {summary.contact_lost_first_s:.3f} s)", ContactLostWarning, stacklevel=2)
+    series = {name: np.concatenate(parts) for name, parts in recorder.kept.items()}
+    return Result(case=case, summary=summary, series=series)

@@ -8,6 +8,9 @@
      through the centre I = m l^2 / 12 = 0.0208333 kg m^2. The rod's own axis gets a small
      nonzero inertia (it never rotates about it) so the inertia is physical.
 
+     The arm has no collision geom: bracemj adds a 5 mm collision pad at each braced site
+     (here the elbow) and the bracing surface (bracemj.model).
+
      Motors (Eqs. 20-22): one <dcmotor> per joint, gear = reduction ratio k = 3. MuJoCo applies
      joint torque k K I, back-EMF K k qdot, and reflects armature and damping by k^2:
        armature = I_m = 1.64e-4 kg m^2 -> k^2 I_m = 1.476e-3 kg m^2 at the joint,
@@ -23,12 +26,6 @@
       <default class="visual">
         <geom type="capsule" size="0.018" fromto="0 0 0 0 0.5 0" contype="0" conaffinity="0"
               group="2" density="0" rgba="0.35 0.45 0.6 1"/>
-      </default>
-      <default class="pad">
-        <!-- The only collision geom of the arm: a small pad on the elbow axis. Its friction is
-             zero so that the table's friction alone sets the contact (MuJoCo takes the max). -->
-        <geom type="sphere" size="0.005" contype="1" conaffinity="0" group="3" density="0"
-              condim="3" friction="0 0 0" rgba="0.9 0.3 0.2 1"/>
       </default>
       <default class="motor">
         <dcmotor gear="3" motorconst="0.2" resistance="0.6" inductance="0.1"
@@ -46,7 +43,6 @@
         <joint name="joint2"/>
         <inertial pos="0 0.25 0" mass="1.0" diaginertia="0.020833333333333 1e-6 0.020833333333333"/>
         <geom name="link2" class="visual"/>
-        <geom name="elbow_pad" class="pad" pos="0 0.5 0"/>
         <site name="elbow" pos="0 0.5 0"/>
         <body name="link3" pos="0 0.5 0">
           <joint name="joint3"/>

@@ -1,8 +1,9 @@
-<!-- The bracing scene: the arm of arm.xml, the table (plane z = 0), lights and cameras.
+<!-- The bracing scene: the arm of arm.xml, lights, cameras and the table's material.
 
-     The table is the only geom the arm can touch, and only through the elbow pad.
-     Table friction is Coulomb friction between pad and table (mu, sliding); the scenario
-     may change it through MjSpec (see bracemj.model).
+     The table itself is the paper case's bracing surface (the plane z = 0): bracemj adds it
+     through MjSpec from the case file (bracemj/cases/paper.toml), offset by the pad radius so
+     that the elbow axis rests on z = 0, with the material "table" below, together with the
+     elbow pad and a contact sensor (bracemj.model).
 -->
 <mujoco model="bracing_scene">
   <include file="arm.xml"/>
@@ -30,14 +31,6 @@
 
   <worldbody>
     <light name="key" pos="1.5 0.5 2.5" dir="-0.5 0 -1" directional="true" diffuse="0.6 0.6 0.6"/>
-    <!-- Table top. The elbow pad (radius r_pad = 5 mm) is centred on the elbow axis, so the top
-         face sits r_pad below z = 0: the elbow axis then rests exactly on the plane z = 0 of the
-         paper's constraint C = z_2 = 0 (see README, "Geometry"). -->
-    <!-- A finite 2.4 m x 2.0 m top drawn with a 0.2 m grid: MuJoCo collides planes as infinite
-         whatever their size (the same run is bit-identical), and the infinite plane cost about
-         7 ms more per 640x480 frame on a software renderer (Mesa llvmpipe). -->
-    <geom name="table" type="plane" size="1.2 1.0 0.2" pos="0 0.6 -0.005" material="table"
-          contype="0" conaffinity="1" condim="3" friction="0.5 0.005 0.0001"/>
     <!-- Side view, looking along -x at the working area (arm and target circles). -->
     <camera name="side" pos="2.6 0.6 0.35" xyaxes="0 1 0 0 0 1" fovy="40"/>
     <camera name="oblique" pos="2.0 -0.6 1.2" xyaxes="0.6 0.8 0 -0.3 0.22 0.93" fovy="45"/>
@@ -49,18 +42,4 @@
     <key name="braced" qpos="1.1592794807 -2.3185589615 2.7300758075 -1.5707963268"/>
   </keyframe>
 
-  <sensor>
-    <jointpos name="q1" joint="joint1"/>
-    <jointpos name="q2" joint="joint2"/>
-    <jointpos name="q3" joint="joint3"/>
-    <jointpos name="q4" joint="joint4"/>
-    <jointvel name="qdot1" joint="joint1"/>
-    <jointvel name="qdot2" joint="joint2"/>
-    <jointvel name="qdot3" joint="joint3"/>
-    <jointvel name="qdot4" joint="joint4"/>
-    <framepos name="elbow_pos" objtype="site" objname="elbow"/>
-    <framepos name="hand_pos" objtype="site" objname="hand"/>
-    <!-- Contact force in the contact frame: (normal, tangent1, tangent2) [N]. -->
-    <contact name="elbow_contact" geom1="elbow_pad" data="found force" num="1"/>
-  </sensor>
 </mujoco>

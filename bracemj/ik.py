@@ -1,0 +1,226 @@
+"""Numerical inverse kinematics of the initial posture from any MuJoCo arm model.
+
+Every target :math:`i` asks that a site position :math:`p_i(q)` match :math:`p_i^*` along the
+orthonormal rows :math:`P_i` of its axes (all three world axes by default). The residuals are
+stacked and solved jointly, in two phases:
+
+.. math::
+    r(q) = \\begin{bmatrix} \\vdots \\\\ P_i \\left(p_i^* - p_i(q)\\right) \\\\ \\vdots \\end{bmatrix},\\quad
+    J(q) = \\frac{\\partial}{\\partial q} \\begin{bmatrix} \\vdots \\\\ P_i\\, p_i(q) \\\\ \\vdots \\end{bmatrix}
+
+    \\text{mink:}\\quad \\min_{\\Delta q}\\ \\lVert J \\Delta q - r \\rVert^2 + \\mu \\lVert \\Delta q \\rVert^2
+    \\ \\text{ s.t. }\\ q_{min} \\le q + \\Delta q \\le q_{max},\\qquad \\mu = \\lVert r \\rVert^2
+
+    \\text{Gauss-Newton:}\\quad \\Delta q = \\arg\\min_{\\Delta q}
+    \\left\\lVert \\begin{bmatrix} J \\\\ \\lVert r \\rVert I \\end{bmatrix} \\Delta q
+    - \\begin{bmatrix} r \\\\ 0 \\end{bmatrix} \\right\\rVert
+
+mink (a QP per step, daqp, joint ranges as inequalities, each step taking at most 95 % of the
+gap to a bound) brings the sites close; it runs only when every target constrains all three
+axes, since its ``FrameTask`` cannot drop a world axis. The damped Gauss-Newton steps
+(``numpy.linalg.lstsq``, joints that would leave their range pinned at the bound) then converge
+quadratically to ``tolerance_m``; the damping :math:`\\lVert r \\rVert` [m] vanishes at the
+solution. No randomness: the branch (elbow-up etc.) is the one reached from ``q0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import mink
+import mujoco
+import numpy as np
+
+from bracemj.errors import ModelError, ScenarioError
+
+#: Residual [m] at which the mink phase hands over to Gauss-Newton.
+_HANDOVER_M = 1e-6
+#: Joint step [rad or m] below which an iteration counts as stalled.
+_STALL = 1e-14
+
+
+@dataclasses.dataclass(frozen=True)
+class SiteTarget:
+    """A site's position target.
+
+    Attributes:
+        site: Site name in the model.
+        position_m: World target position [m].
+        axes: World directions (rows) along which the site must match the target; ``None`` means
+            all three. The rows need not be unit or orthogonal: their span is what counts.
+    """
+
+    site: str
+    position_m: tuple[float, float, float]
+    axes: tuple[tuple[float, float, float], ...] | None = None
+
+
+def _names(model: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:
+    return [mujoco.mj_id2name(model, obj, i) or "" for i in range(count)]
+
+
+def _fmt(point) -> str:
+    """A point as ``(x, y, z)`` with 6 decimals and no negative zeros."""
+    return "(" + ", ".join(f"{round(float(x), 6) + 0.0:g}" for x in point) + ")"
+
+
+def _projector(target: SiteTarget) -> np.ndarray:
+    """Orthonormal rows spanning the target's axes, shape (k, 3)."""
+    axes = np.eye(3) if target.axes is None else np.asarray(target.axes, dtype=float).reshape(-1, 3)
+    if axes.size == 0 or not np.all(np.isfinite(axes)):
+        raise ScenarioError(f"target of site {target.site!r}: axes must be 1 to 3 finite 3-vectors, got {target.axes}")
+    _, s, vt = np.linalg.svd(axes)
+    rank = int(np.sum(s > 1e-12 * max(s[0], 1e-300)))
+    if rank == 0:
+        raise ScenarioError(f"target of site {target.site!r}: axes are all zero")
+    return vt[:rank]
+
+
+def solve_posture(
+    model: mujoco.MjModel,
+    *,
+    targets: Sequence[SiteTarget],
+    q0: np.ndarray,
+    joints: Sequence[str] | None = None,
+    tolerance_m: float = 1e-9,
+    max_iterations: int = 500,
+) -> np.ndarray:
+    """qpos [rad] putting every target site at its target along its axes, starting from q0.
+
+    Args:
+        model: Compiled MuJoCo model.
+        targets: Site targets, solved jointly (stacked residuals, least squares).
+        q0: Full starting qpos (length ``model.nq``) [rad or m]; picks the branch (elbow-up etc.).
+            Movable limited joints are first clipped into their range.
+        joints: Names of the joints that move (hinge or slide); default all hinge/slide joints.
+        tolerance_m: Largest distance left between any site and its target, along its axes [m].
+        max_iterations: Iteration budget of each phase (mink, then Gauss-Newton).
+
+    Returns:
+        qpos (copy, length ``model.nq``); coordinates of the other joints are those of ``q0``.
+
+    Raises:
+        ModelError: An unknown site or joint name (the message lists the valid names).
+        ScenarioError: Malformed input, or the targets cannot be met to ``tolerance_m``
+            within the joint ranges (unreachable).
+    """
+    site_names = _names(model, mujoco.mjtObj.mjOBJ_SITE, model.nsite)
+    sliding = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    movable = {n: j for j, n in enumerate(_names(model, mujoco.mjtObj.mjOBJ_JOINT, model.njnt))
+               if int(model.jnt_type[j]) in sliding and n}
+    if not targets or not tolerance_m > 0.0 or max_iterations < 1:
+        raise ScenarioError(f"solve_posture needs >= 1 target, tolerance_m > 0 [m] and max_iterations >= 1; got "
+                            f"{len(targets)} targets, tolerance_m={tolerance_m}, max_iterations={max_iterations}")
+    site_ids, projectors, goals = [], [], []
+    for t in targets:
+        if t.site not in site_names:
+            valid = sorted(n for n in site_names if n)
+            raise ModelError(f"no site named {t.site!r} in the model; valid names: {valid}")
+        goal = np.asarray(t.position_m, dtype=float)
+        if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+            raise ScenarioError(f"target of site {t.site!r}: position_m must be 3 finite numbers [m], "
+                                f"got {t.position_m}")
+        site_ids.append(site_names.index(t.site))
+        projectors.append(_projector(t))
+        goals.append(goal)
+    names = list(movable) if joints is None else list(joints)
+    for n in names:
+        if n not in movable:
+            raise ModelError(f"no hinge or slide joint named {n!r} in the model; valid names: {sorted(movable)}")
+    jnt = np.array([movable[n] for n in names], dtype=int)
+    dofs, qadr = model.jnt_dofadr[jnt], model.jnt_qposadr[jnt]
+    limited = model.jnt_limited[jnt].astype(bool)
+    lo = np.where(limited, model.jnt_range[jnt, 0], -np.inf)
+    hi = np.where(limited, model.jnt_range[jnt, 1], np.inf)
+    q = np.array(q0, dtype=float).reshape(-1)
+    if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
+        raise ScenarioError(f"q0 must be {model.nq} finite numbers (the model's nq), got shape {np.shape(q0)}")
+    q[qadr] = np.clip(q[qadr], lo, hi)
+    data = mujoco.MjData(model)
+    jacp = np.zeros((3, model.nv))
+
+    def residual(qpos: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        parts = [p @ (g - data.site_xpos[s]) for s, p, g in zip(site_ids, projectors, goals, strict=True)]
+        return np.concatenate(parts), parts
+
+    def jacobian() -> np.ndarray:  # at data.qpos, after residual()
+        mujoco.mj_comPos(model, data)
+        rows = []
+        for s, p in zip(site_ids, projectors, strict=True):
+            mujoco.mj_jacSite(model, data, jacp, None, s)
+            rows.append(p @ jacp[:, dofs])
+        return np.vstack(rows)
+
+    if all(t.axes is None for t in targets) and len(jnt):
+        # Take only the movable coordinates: the QP holds frozen dofs only to round-off.
+        q[qadr] = np.clip(_mink_phase(model, q, targets, goals, dofs, limited.any(), max_iterations)[qadr], lo, hi)
+    r, parts = residual(q)
+    for _ in range(max_iterations if len(jnt) else 0):
+        if max(np.linalg.norm(p) for p in parts) <= tolerance_m:
+            break
+        step = _pinned_step(jacobian(), r, q[qadr], lo, hi)
+        while np.max(np.abs(step)) >= _STALL:  # backtracking: accept only steps that shrink |r|
+            trial = q.copy()
+            trial[qadr] += step
+            r_new, parts_new = residual(trial)
+            if np.linalg.norm(r_new) < np.linalg.norm(r):
+                break
+            step = 0.5 * step
+        else:
+            break  # no descent left: converged as far as it goes
+        q, r, parts = trial, r_new, parts_new
+    residual(q)
+    misses = [(t, np.linalg.norm(p), data.site_xpos[s].copy()) for t, p, s in zip(targets, parts, site_ids, strict=True)
+              if np.linalg.norm(p) > tolerance_m]
+    if misses:
+        raise ScenarioError("; ".join(
+            f"site {t.site!r} stays {d:.3g} m from its target {_fmt(t.position_m)} m "
+            f"(along its axes) after IK from q0; the nearest it reached is {_fmt(p)} m: "
+            f"the target is out of reach of joints {names} within their ranges, move it toward that point"
+            for t, d, p in misses))
+    return q
+
+
+def _pinned_step(J: np.ndarray, r: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Damped least-squares step of the movable joints; joints that would leave their range stop at the bound."""
+    n = J.shape[1]
+    free, step = np.ones(n, dtype=bool), np.zeros(n)
+    lam = float(np.linalg.norm(r))
+    for _ in range(n):
+        rhs = np.concatenate([r - J[:, ~free] @ step[~free], np.zeros(int(free.sum()))])
+        A = np.vstack([J[:, free], lam * np.eye(int(free.sum()))])
+        step[free] = np.linalg.lstsq(A, rhs, rcond=None)[0] if free.any() else step[free]
+        over = free & ((q + step < lo) | (q + step > hi))
+        if not over.any():
+            break
+        step[over] = np.clip(q + step, lo, hi)[over] - q[over]
+        free &= ~over
+    return step
+
+
+def _mink_phase(model: mujoco.MjModel, q: np.ndarray, targets: Sequence[SiteTarget], goals: list[np.ndarray],
+                dofs: np.ndarray, has_limits: bool, max_iterations: int) -> np.ndarray:
+    """mink differential IK with full steps (dt = 1) until every site is within ``_HANDOVER_M``."""
+    configuration = mink.Configuration(model, q)
+    tasks = [mink.FrameTask(t.site, "site", position_cost=1.0, orientation_cost=0.0, lm_damping=1.0) for t in targets]
+    frozen = sorted(set(range(model.nv)) - {int(d) for d in dofs})
+    constraints = [mink.DofFreezingTask(model, dof_indices=frozen)] if frozen else None
+    limits = [mink.ConfigurationLimit(model)] if has_limits else []
+    for _ in range(max_iterations):
+        worst = 0.0
+        for task, t, goal in zip(tasks, targets, goals, strict=True):
+            # Target orientation = current site orientation: with orientation cost 0 the position
+            # part of mink's se(3) log error is then exactly R^T (p* - p), not coupled to rotation.
+            site = configuration.data.site(t.site)
+            task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(site.xmat.reshape(3, 3)), goal))
+            worst = max(worst, float(np.linalg.norm(goal - site.xpos)))
+        if worst < _HANDOVER_M:
+            break
+        v = mink.solve_ik(configuration, tasks, dt=1.0, solver="daqp", limits=limits, constraints=constraints)
+        if np.max(np.abs(v)) < _STALL:
+            break
+        configuration.integrate_inplace(v, 1.0)
+    return configuration.q.copy()
