@@ -1,13 +1,13 @@
-"""Cost of one 30 s braced run against bare MuJoCo stepping of the same model.
+"""Cost of one braced run against bare MuJoCo stepping of the same model.
 
 Both are timed in this process, interleaved, several times; the machine is noisy, so the
 ratio of medians is the figure to compare between runs, not the absolute times.
 
-    python benchmarks/bench_simulate.py [--repeats 5] [--duration 30]
+    python benchmarks/bench_simulate.py [--case paper] [--repeats 5] [--duration 30]
 
 "closed loop" is :func:`bracemj.simulate` (controller every step, recording, energy and
 Eq. 1 prediction); "bare" is ``mj_step`` on the same compiled model from the same initial
-state with zero voltage.
+state with zero voltage. "controller" is the law alone, called on one recorded state.
 """
 
 from __future__ import annotations
@@ -18,41 +18,60 @@ import time
 
 import mujoco
 
-from bracemj import Scenario, simulate
-from bracemj.model import build_model, initial_data
+from bracemj.case import load_case
+from bracemj.formulation import initial_data
+from bracemj.loop import ClosedLoop
+from bracemj.model import build_model
+from bracemj.simulate import simulate
 
 
-def bare_seconds(arm, scenario: Scenario) -> float:
-    """Wall time of ``scenario.steps`` bare ``mj_step`` calls [s]."""
-    d = initial_data(arm, scenario)
-    m, n = arm.model, scenario.steps
+def bare_seconds(arm, case) -> float:
+    """Wall time of ``case.steps`` bare ``mj_step`` calls [s]."""
+    d = initial_data(case, arm)
+    m, n = arm.model, case.steps
     t0 = time.perf_counter()
     for _ in range(n):
         mujoco.mj_step(m, d)
     return time.perf_counter() - t0
 
 
+def controller_seconds(arm, case, calls: int) -> float:
+    """Wall time of one call of the control law [s] (median state: after 1 s of the run)."""
+    loop = ClosedLoop(arm, case)
+    for _ in range(round(1.0 / case.timestep_s)):
+        loop.step()
+    state = loop.last_state
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        loop.controller(state, loop._solve)
+    return (time.perf_counter() - t0) / calls
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description="closed-loop run vs bare mj_step, same model and process")
+    parser = argparse.ArgumentParser(description="closed-loop run vs bare mj_step, same model and process",
+                                     allow_abbrev=False)
+    parser.add_argument("--case", default="paper", help="shipped case name or case file (default: paper)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--duration", type=float, default=30.0, help="simulated time per run [s]")
     args = parser.parse_args()
-    scenario = Scenario(duration_s=args.duration)
-    arm = build_model(scenario)
-    simulate(scenario.replace(duration_s=1.0), arm=build_model(scenario.replace(duration_s=1.0)))  # warm-up
+    case = load_case(args.case).replace(duration_s=args.duration)
+    arm = build_model(case)
+    simulate(case.replace(duration_s=1.0), arm=arm)  # warm-up (the same model: duration is not in it)
     bare, loop, total = [], [], []
     for _ in range(args.repeats):
-        bare.append(bare_seconds(arm, scenario))
+        bare.append(bare_seconds(arm, case))
         t0 = time.perf_counter()
-        r = simulate(scenario, arm=arm)
+        r = simulate(case, arm=arm)
         total.append(time.perf_counter() - t0)
-        loop.append(r.summary["wall_time_s"])
-    n = scenario.steps
+        loop.append(r.summary.wall_time_s)
+    n = case.steps
     b, lp, tt = statistics.median(bare), statistics.median(loop), statistics.median(total)
-    print(f"{n} steps of h = {scenario.timestep_s} s, median of {args.repeats}")
-    print(f"  bare mj_step           {b:7.3f} s  ({b / n * 1e6:5.2f} us/step)")
-    print(f"  closed loop (stepping) {lp:7.3f} s  ({lp / n * 1e6:5.2f} us/step)  ratio {lp / b:.2f}")
-    print(f"  simulate() end to end  {tt:7.3f} s  ({tt / n * 1e6:5.2f} us/step)  ratio {tt / b:.2f}")
+    law = controller_seconds(arm, case, 2000)
+    print(f"case {case.name}: {n} steps of h = {case.timestep_s} s, median of {args.repeats}")
+    print(f"  bare mj_step           {b:7.3f} s  ({b / n * 1e6:6.2f} us/step)")
+    print(f"  closed loop (stepping) {lp:7.3f} s  ({lp / n * 1e6:6.2f} us/step)  ratio {lp / b:.2f}")
+    print(f"  simulate() end to end  {tt:7.3f} s  ({tt / n * 1e6:6.2f} us/step)  ratio {tt / b:.2f}")
+    print(f"  control law alone                ({law * 1e6:6.2f} us/call)  ratio {law / (b / n):.2f}")
 
 
 if __name__ == "__main__":

@@ -1,32 +1,49 @@
-"""bracemj: a MuJoCo simulation of the bracing manipulator of Kondo, Minami, Li and Yanou.
+"""bracemj: a MuJoCo simulation of bracing manipulators (Kondo, Minami, Li and Yanou).
 
 Typical use::
 
-    from bracemj import Scenario, simulate
-    result = simulate(Scenario(braced=True))
-    result.summary["energy_J"], result.series["hand_m"]
+    from bracemj import load_case, simulate
+    result = simulate(load_case("paper"))          # the paper's Sec. 4.1 braced case
+    result.summary.energy_J, result.series["hand_m"]
+
+A case (:class:`Case`) names the arm's MJCF, its actuated joints, the hand site and its braces
+(:class:`Brace` on a :class:`Plane`, :class:`Cylinder` or :class:`Sphere`); case files are
+TOML (``bracemj cases`` lists the shipped ones).
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
+from bracemj.case import Brace, Case, Motor, Posture, Trajectory, load_case, paper_case, shipped_cases
 from bracemj.errors import (
     BracemjError,
+    CaseError,
     ContactLostWarning,
+    ControllabilityLost,
     ModelError,
-    ScenarioError,
     SimulationDiverged,
 )
-from bracemj.scenario import Scenario
 from bracemj.simulate import Result, simulate
+from bracemj.surfaces import Cylinder, Plane, Sphere
 
 __all__ = [
+    "Brace",
     "BracemjError",
+    "Case",
+    "CaseError",
     "ContactLostWarning",
+    "ControllabilityLost",
+    "Cylinder",
     "ModelError",
+    "Motor",
+    "Plane",
+    "Posture",
     "Result",
-    "Scenario",
-    "ScenarioError",
     "SimulationDiverged",
+    "Sphere",
+    "Trajectory",
     "__version__",
+    "load_case",
+    "paper_case",
+    "shipped_cases",
     "simulate",
 ]

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from bracemj.errors import CaseError
-from bracemj.surfaces import Surface, perpendicular, point3, surface_from_dict, unit
+from bracemj.surfaces import SURFACES, Surface, perpendicular, point3, surface_from_dict, unit
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -50,9 +50,13 @@ def _number(value: Any, *, what: str, low: float | None = None, low_open: bool =
     lo_bad = low is not None and (x <= low if low_open else x < low)
     hi_bad = high is not None and (x >= high if high_open else x > high)
     if lo_bad or hi_bad:
-        lo = "" if low is None else f"{low:g} {'<' if low_open else '<='} "
-        hi = "" if high is None else f" {'<' if high_open else '<='} {high:g}"
-        raise CaseError(f"{what} must be {lo}{what.rsplit('.', 1)[-1]}{hi}, got {x:g}")
+        if low is not None and high is not None:
+            valid = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        elif low is not None:
+            valid = f"{'>' if low_open else '>='} {low:g}"
+        else:
+            valid = f"{'<' if high_open else '<='} {high:g}"
+        raise CaseError(f"{what} must be {valid}, got {x:g}")
     return x
 
 
@@ -212,7 +216,7 @@ class Brace:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], *, where: str) -> Brace:
         """A brace from its case-file table (surface keys inline, as in :meth:`to_dict`)."""
-        surface_keys = {k for _, keys in _surface_keys().values() for k in keys} | {"surface"}
+        surface_keys = {k for _, keys in SURFACES.values() for k in keys} | {"surface"}
         _unknown(values, (*_fields(Brace), *surface_keys), where=where)
         for key in ("site", "surface", "force_N", "target_m"):
             if key not in values:
@@ -220,12 +224,6 @@ class Brace:
         surface = surface_from_dict({k: v for k, v in values.items() if k in surface_keys}, where=where)
         rest = {k: v for k, v in values.items() if k in _fields(Brace) and k != "surface"}
         return cls(surface=surface, **rest)
-
-
-def _surface_keys():
-    from bracemj.surfaces import SURFACES
-
-    return SURFACES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -264,7 +262,7 @@ def resolve_mjcf(value: str, *, base: Path | None) -> Path:
         spec = importlib.util.find_spec(package)
         if spec is None or not spec.submodule_search_locations:
             raise CaseError(f"mjcf {value!r}: Python package {package!r} is not installed")
-        return Path(list(spec.submodule_search_locations)[0]) / rel
+        return Path(next(iter(spec.submodule_search_locations))) / rel
     path = Path(value)
     return path if path.is_absolute() or base is None else base / path
 
@@ -292,6 +290,7 @@ class Case:
         gravity_m_per_s2: Gravity [m/s^2].
         posture: The posture task.
         pad_radius_m: Radius of each brace's collision pad [m].
+        remove_bodies: Bodies of the MJCF (with their subtrees) to delete, e.g. loose objects.
         base_dir: Folder that a relative ``mjcf`` is relative to (the case file's).
     """
 
@@ -312,6 +311,7 @@ class Case:
     gravity_m_per_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
     posture: Posture = Posture()
     pad_radius_m: float = PAD_RADIUS_M
+    remove_bodies: tuple[str, ...] = ()
     base_dir: Path | None = None
 
     def __post_init__(self) -> None:
@@ -345,6 +345,9 @@ class Case:
             raise CaseError(f"reducer_friction_side must be 'rotor' or 'joint', got {self.reducer_friction_side!r}")
         set_(self, "gravity_m_per_s2", point3(self.gravity_m_per_s2, what="gravity_m_per_s2"))
         set_(self, "pad_radius_m", _number(self.pad_radius_m, what="pad_radius_m", low=0, low_open=True))
+        if isinstance(self.remove_bodies, str):
+            raise CaseError(f"remove_bodies must be a list of body names, got {self.remove_bodies!r}")
+        set_(self, "remove_bodies", tuple(_text(b, what="remove_bodies[]") for b in self.remove_bodies))
         sites = [b.site for b in self.braces]
         if len(set(sites)) != len(sites):
             raise CaseError(f"two braces name the same site: {sites}")
@@ -405,6 +408,7 @@ class Case:
             "duration_s": self.duration_s, "braced": self.braced, "load_kg": self.load_kg,
             "timestep_s": self.timestep_s, "reducer_friction_side": self.reducer_friction_side,
             "gravity_m_per_s2": list(self.gravity_m_per_s2), "pad_radius_m": self.pad_radius_m,
+            "remove_bodies": list(self.remove_bodies),
             "trajectory": {f: _plain(getattr(self.trajectory, f)) for f in _fields(Trajectory)},
             "brace": [b.to_dict() for b in self.braces],
             "posture": dataclasses.asdict(self.posture),
@@ -442,7 +446,7 @@ class Case:
             motor = values["motor"]
             tables = motor if isinstance(motor, list) else [motor]
             kw["motors"] = tuple(_table(Motor, m, where="[motor]") for m in tables)
-        for key in ("joints", "q0_rad"):
+        for key in ("joints", "q0_rad", "remove_bodies"):
             if key in kw and not isinstance(kw[key], list):
                 raise CaseError(f"{key} must be a list, got {kw[key]!r}")
         return cls(base_dir=base_dir, **kw)

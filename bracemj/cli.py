@@ -11,8 +11,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from bracemj.errors import BracemjError, SimulationDiverged
 
@@ -24,7 +26,12 @@ EXIT_DIVERGED = 1
 
 
 class _Parser(argparse.ArgumentParser):
-    """ArgumentParser whose errors are one line on stderr and exit code 2."""
+    """ArgumentParser whose errors are one line on stderr and exit code 2, with option
+    abbreviations off (``--dur`` is an error, not ``--duration``)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
@@ -149,12 +156,14 @@ def _human(summary) -> str:
     lines = [
         f"case {sc['name']}: {kind} arm, load {sc['load_kg']:g} kg, centre {tuple(sc['trajectory']['center_m'])} m, "
         f"{sc['duration_s']:g} s at h = {sc['timestep_s']:g} s: {s.status}",
-        f"  energy E_sum(T)          {s.energy_J:10.1f} J   per motor " + ", ".join(f"{e:.1f}" for e in s.energy_per_motor_J),
+        f"  energy E_sum(T)          {s.energy_J:10.1f} J   per motor "
+        + ", ".join(f"{e:.1f}" for e in s.energy_per_motor_J),
     ]
     if s.energy_after_3s_J is not None:
         lines += [
             f"  energy E*_sum (from 3 s) {s.energy_after_3s_J:10.1f} J",
-            f"  hand error after 3 s     max {s.hand_error_max_after_3s_m:.4f} m, rms {s.hand_error_rms_after_3s_m:.4f} m",
+            f"  hand error after 3 s     max {s.hand_error_max_after_3s_m:.4f} m, "
+            f"rms {s.hand_error_rms_after_3s_m:.4f} m",
         ]
     for b in s.braces:
         line = f"  brace {b.site:10s}         contact lost {b.contact_lost_s:.3f} s"
@@ -177,19 +186,55 @@ def run_simulate(args: argparse.Namespace) -> int:
     from bracemj.errors import ContactLostWarning
     from bracemj.simulate import simulate
 
+    out_dir = check_out_dir(args.out)
     case = case_from_args(args)
     if args.record_every < 1:
         raise_bad_input(f"--record-every must be >= 1, got {args.record_every}")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ContactLostWarning)  # reported in the summary below
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         result = simulate(case, record_every=args.record_every)
-    out = result.save(args.out)
+    for w in caught:
+        if not issubclass(w.category, ContactLostWarning):  # that one is in the summary below
+            sys.stderr.write(f"bracemj: warning: {w.message}\n")
+    out = result.save(out_dir)
     if args.json:
         print(json.dumps(result.summary.to_dict(), indent=2))
     else:
         print(_human(result.summary))
         print(f"  wrote {out / 'summary.json'} and {out / 'timeseries.npz'}")
     return 0
+
+
+def check_out_dir(value: str, *, option: str = "--out") -> Path:
+    """The output folder ``value``, checked before any work: not empty, not a file, and
+    creatable here (the folders it lacks are made and removed again, so a failed run leaves
+    nothing behind; results create them when they are saved).
+
+    Raises:
+        CaseError: One line naming the option and the problem (exit code 2).
+    """
+    if not value.strip():
+        raise_bad_input(f"{option} must name a folder, got an empty string")
+    path = Path(value).expanduser()
+    if path.exists() and not path.is_dir():
+        raise_bad_input(f"{option} {value}: exists and is not a folder")
+    missing = []
+    probe = path
+    while not probe.exists():
+        missing.append(probe)
+        probe = probe.parent
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        writable = os.access(path, os.W_OK | os.X_OK)
+    except OSError as exc:
+        raise_bad_input(f"{option} {value}: cannot create the folder ({exc.strerror or exc})")
+    finally:
+        for folder in missing:
+            if folder.is_dir():
+                folder.rmdir()
+    if not writable:
+        raise_bad_input(f"{option} {value}: the folder is not writable")
+    return path
 
 
 def raise_bad_input(message: str) -> None:
@@ -203,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The full ``bracemj`` parser with every registered subcommand."""
     from bracemj import __version__
 
-    parser = _Parser(prog="bracemj", allow_abbrev=False, description="MuJoCo simulation of the bracing manipulator (Kondo et al.).")
+    parser = _Parser(prog="bracemj", description="MuJoCo simulation of the bracing manipulator (Kondo et al.).")
     parser.add_argument("--version", action="version", version=f"bracemj {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -212,10 +257,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _chosen(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The (sub)command parser that ``args`` came through, so errors point at its help."""
+    while True:
+        actions = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not actions or getattr(args, actions[0].dest, None) is None:
+            return parser
+        parser = actions[0].choices[getattr(args, actions[0].dest)]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``bracemj`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        _chosen(parser, args).error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(args.run(args))
     except SimulationDiverged as exc:

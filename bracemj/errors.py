@@ -55,3 +55,7 @@ class ControllabilityLost(BracemjError):
 
 class ContactLostWarning(UserWarning):
     """The elbow left the table during a braced run (the result records for how long)."""
+
+
+class StepSizeWarning(UserWarning):
+    """The time step is above the documented stable step (``bracemj.simulate.STABLE_STEP_S``)."""

@@ -64,7 +64,11 @@ def closed_form_posture(case: Case, arm: Arm) -> np.ndarray | None:
 
 @functools.lru_cache(maxsize=256)
 def _posture(case: Case, arm: Arm) -> tuple[float, ...]:
-    exact = closed_form_posture(case, arm)
+    try:
+        exact = closed_form_posture(case, arm)
+    except CaseError as exc:
+        raise CaseError(f"case {case.name!r}: initial posture: [[brace]] {case.braces[0].site!r} target_m or "
+                        f"the hand's start: {exc}") from None
     if exact is not None:
         return tuple(exact.tolist())
     targets = [SiteTarget(b.site, b.target_m) for b in case.braces]
@@ -145,7 +149,6 @@ def make_controller(cases: Sequence[Case], arms: Sequence[Arm]) -> PaperControll
         ))
     if case0.posture.active:
         tasks.append(PostureTask(
-            prior=tuple(tasks),
             qref_rad=np.stack([initial_qpos(c, a)[a.qpos_adr] for c, a in zip(cases, arms, strict=True)]),
             kp_Nm_per_rad=_column(cases, lambda c: c.posture.kp_Nm_per_rad),
             kd_Nms_per_rad=_column(cases, lambda c: c.posture.kd_Nms_per_rad),
@@ -160,12 +163,13 @@ def brace_site_ids(case: Case, arm: Arm) -> list[int]:
     return [arm.hand_site, *(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, b.site) for b in case.braces)]
 
 
-def trajectory_reachable(case: Case, arm: Arm) -> bool:
-    """Whether every point of the hand's circle is within reach of the links beyond the last
-    brace (from that brace's target), the condition of the paper's Sec. 4.3 grid.
+def reachable_fraction(case: Case, arm: Arm) -> float:
+    """The share of the hand's circle within reach of the links beyond the last brace (from
+    that brace's target), the condition of the paper's Sec. 4.3 grid [-].
 
     The reach is the sum of the distances between consecutive joint anchors from the last
-    braced site to the hand at the initial posture (the free arm: from the first joint).
+    braced site to the hand at the initial posture (the free arm: from the first joint), an
+    upper bound of the distance the chain can span.
     """
     m = arm.model
     data = initial_data(case, arm)
@@ -173,16 +177,26 @@ def trajectory_reachable(case: Case, arm: Arm) -> bool:
     if case.braces:
         start_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, case.braces[-1].site)
         start, start_body = np.asarray(case.braces[-1].target_m), int(m.site_bodyid[start_site])
+        first = data.site_xpos[start_site]
     else:
-        start_body = int(m.jnt_bodyid[0])
-        start = data.xanchor[0].copy()
+        start_body = 0
+        start = first = data.xanchor[0].copy()
     chain = []
     b = hand_body
     while b > 0 and b != start_body:
         chain.append(b)
         b = int(m.body_parentid[b])
     anchors = [data.xanchor[j] for body in reversed(chain) for j in range(m.njnt) if m.jnt_bodyid[j] == body]
-    points = [data.site_xpos[start_site] if case.braces else start, *anchors, data.site_xpos[arm.hand_site]]
-    reach = float(sum(np.linalg.norm(np.diff(np.asarray(points), axis=0), axis=1)))
-    circle = case.trajectory.points(np.linspace(0.0, case.trajectory.period_s, 361))
-    return bool(np.max(np.linalg.norm(circle - start, axis=1)) <= reach + 1e-12)
+    points = np.asarray([first, *anchors, data.site_xpos[arm.hand_site]])
+    reach = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+    circle = case.trajectory.points(np.linspace(0.0, case.trajectory.period_s, _CIRCLE_SAMPLES, endpoint=False))
+    return float(np.mean(np.linalg.norm(circle - start, axis=1) <= reach + 1e-12))
+
+
+#: Points of the circle tested by :func:`reachable_fraction`.
+_CIRCLE_SAMPLES = 360
+
+
+def trajectory_reachable(case: Case, arm: Arm) -> bool:
+    """Whether the whole circle is within reach (:func:`reachable_fraction` = 1)."""
+    return reachable_fraction(case, arm) == 1.0

@@ -32,7 +32,7 @@ import mink
 import mujoco
 import numpy as np
 
-from bracemj.errors import ModelError, ScenarioError
+from bracemj.errors import CaseError, ModelError
 
 #: Residual [m] at which the mink phase hands over to Gauss-Newton.
 _HANDOVER_M = 1e-6
@@ -69,11 +69,11 @@ def _projector(target: SiteTarget) -> np.ndarray:
     """Orthonormal rows spanning the target's axes, shape (k, 3)."""
     axes = np.eye(3) if target.axes is None else np.asarray(target.axes, dtype=float).reshape(-1, 3)
     if axes.size == 0 or not np.all(np.isfinite(axes)):
-        raise ScenarioError(f"target of site {target.site!r}: axes must be 1 to 3 finite 3-vectors, got {target.axes}")
+        raise CaseError(f"target of site {target.site!r}: axes must be 1 to 3 finite 3-vectors, got {target.axes}")
     _, s, vt = np.linalg.svd(axes)
     rank = int(np.sum(s > 1e-12 * max(s[0], 1e-300)))
     if rank == 0:
-        raise ScenarioError(f"target of site {target.site!r}: axes are all zero")
+        raise CaseError(f"target of site {target.site!r}: axes are all zero")
     return vt[:rank]
 
 
@@ -102,7 +102,7 @@ def solve_posture(
 
     Raises:
         ModelError: An unknown site or joint name (the message lists the valid names).
-        ScenarioError: Malformed input, or the targets cannot be met to ``tolerance_m``
+        CaseError: Malformed input, or the targets cannot be met to ``tolerance_m``
             within the joint ranges (unreachable).
     """
     site_names = _names(model, mujoco.mjtObj.mjOBJ_SITE, model.nsite)
@@ -110,7 +110,7 @@ def solve_posture(
     movable = {n: j for j, n in enumerate(_names(model, mujoco.mjtObj.mjOBJ_JOINT, model.njnt))
                if int(model.jnt_type[j]) in sliding and n}
     if not targets or not tolerance_m > 0.0 or max_iterations < 1:
-        raise ScenarioError(f"solve_posture needs >= 1 target, tolerance_m > 0 [m] and max_iterations >= 1; got "
+        raise CaseError(f"solve_posture needs >= 1 target, tolerance_m > 0 [m] and max_iterations >= 1; got "
                             f"{len(targets)} targets, tolerance_m={tolerance_m}, max_iterations={max_iterations}")
     site_ids, projectors, goals = [], [], []
     for t in targets:
@@ -119,7 +119,7 @@ def solve_posture(
             raise ModelError(f"no site named {t.site!r} in the model; valid names: {valid}")
         goal = np.asarray(t.position_m, dtype=float)
         if goal.shape != (3,) or not np.all(np.isfinite(goal)):
-            raise ScenarioError(f"target of site {t.site!r}: position_m must be 3 finite numbers [m], "
+            raise CaseError(f"target of site {t.site!r}: position_m must be 3 finite numbers [m], "
                                 f"got {t.position_m}")
         site_ids.append(site_names.index(t.site))
         projectors.append(_projector(t))
@@ -135,7 +135,7 @@ def solve_posture(
     hi = np.where(limited, model.jnt_range[jnt, 1], np.inf)
     q = np.array(q0, dtype=float).reshape(-1)
     if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
-        raise ScenarioError(f"q0 must be {model.nq} finite numbers (the model's nq), got shape {np.shape(q0)}")
+        raise CaseError(f"q0 must be {model.nq} finite numbers (the model's nq), got shape {np.shape(q0)}")
     q[qadr] = np.clip(q[qadr], lo, hi)
     data = mujoco.MjData(model)
     jacp = np.zeros((3, model.nv))
@@ -176,7 +176,7 @@ def solve_posture(
     misses = [(t, np.linalg.norm(p), data.site_xpos[s].copy()) for t, p, s in zip(targets, parts, site_ids, strict=True)
               if np.linalg.norm(p) > tolerance_m]
     if misses:
-        raise ScenarioError("; ".join(
+        raise CaseError("; ".join(
             f"site {t.site!r} stays {d:.3g} m from its target {_fmt(t.position_m)} m "
             f"(along its axes) after IK from q0; the nearest it reached is {_fmt(p)} m: "
             f"the target is out of reach of joints {names} within their ranges, move it toward that point"

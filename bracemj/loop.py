@@ -10,6 +10,10 @@ the same state x_k and integrates to x_{k+1}. So the controller, the Eq. 1 predi
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import re
+
 import mujoco
 import numpy as np
 
@@ -19,6 +23,9 @@ from bracemj.controller import Command, PaperController, State, eq1_normal_force
 from bracemj.errors import ControllabilityLost, SimulationDiverged
 from bracemj.formulation import brace_site_ids, initial_data, make_controller
 from bracemj.model import Arm
+
+#: The trailing "Time = 0.0200." of MuJoCo's warning texts.
+_MUJOCO_TIME = re.compile(r"\s*Time = [-+0-9.eE]+\.?\s*$")
 
 
 class ClosedLoop:
@@ -47,6 +54,9 @@ class ClosedLoop:
         self._bodies = [int(m.site_bodyid[s]) for s in self._sites]
         self._b = np.zeros((1, max(1, len(case.braces)), nv))
         self._warnings = mjcompat.warning_counts(self.data)
+        self._braced_controller = self.controller
+        self._own_model = False
+        self._surface_affinity = m.geom_conaffinity.copy()
         self.command: Command | None = None
         self.last_state: State | None = None
 
@@ -56,7 +66,10 @@ class ClosedLoop:
         return out.copy()
 
     def state(self) -> State:
-        """The controller's view of the current data (after ``mj_step1`` or ``mj_forward``)."""
+        """The controller's view of the current data (after ``mj_step1`` or ``mj_forward``).
+
+        Its ``site_jac`` is this loop's buffer, overwritten by the next call; the other arrays
+        are copies."""
         m, d = self.arm.model, self.data
         jac = self._jac
         for k, site in enumerate(self._sites):
@@ -71,20 +84,24 @@ class ClosedLoop:
             qvel=qvel,
             bias=(d.qfrc_bias - d.qfrc_passive)[None],
             site_pos_m=d.site_xpos[self._sites][None],
-            site_jac=jac.copy(),
+            site_jac=jac,
             brace_jdot_qvel=(self._jacdot @ qvel[0])[None],
         )
 
     def set_braced(self, braced: bool) -> None:
-        """Switch the force law on or off (the viewer's F9) for this loop only: its controller
-        is rebuilt, and the surfaces' collisions follow on this loop's own model copy."""
-        if braced == self.controller.braced:
+        """Switch the force law on or off (the viewer's F9), the surfaces' collisions with it.
+
+        The loop first takes its own copy of the compiled model, so the switch never leaks into
+        other runs that share the :class:`~bracemj.model.Arm`.
+        """
+        if braced == self.controller.braced or not self.arm.braces:
             return
-        self.case = self.case.replace(braced=braced) if self.case.braces else self.case
-        braced_case = self.case
-        self.controller = make_controller([braced_case], [self.arm]) if braced else _free(self.controller)
+        if not self._own_model:
+            self.arm = dataclasses.replace(self.arm, model=copy.copy(self.arm.model))
+            self._own_model = True
+        self.controller = self._braced_controller if braced else self._braced_controller.free()
         for b in self.arm.braces:
-            self.arm.model.geom_conaffinity[b.surface_geom] = (1 << _bit(self.arm, b)) if braced else 0
+            self.arm.model.geom_conaffinity[b.surface_geom] = self._surface_affinity[b.surface_geom] if braced else 0
 
     def reset(self) -> None:
         """Back to the initial posture, zero velocity and current, t = 0."""
@@ -97,7 +114,7 @@ class ClosedLoop:
         mujoco.mj_step1(m, d)
         self.last_state = state = self.state()
         cmd = self.controller(state, self._solve)
-        if self.controller.braced and int(cmd.rank_B[0]) < self.controller.p:
+        if self.controller.p and cmd.rank_B[0] < self.controller.p:
             raise ControllabilityLost(
                 f"rank(B) = {int(cmd.rank_B[0])} < p = {self.controller.p} at t = {d.time:.3f} s: a brace's normal "
                 "force is not controllable there (its row of B depends on the others'); move the braces apart",
@@ -125,20 +142,11 @@ class ClosedLoop:
             return
         names = [mjcompat.WARNING_NAMES[i] for i in np.flatnonzero(counts != self._warnings)]
         t = float(self.data.time) if time_s is None else time_s
-        detail = f" ({messages[0].strip()})" if messages else ""
+        # MuJoCo's text ends with its own "Time = ..." (reset to 0 with the data): keep ours only.
+        detail = f" ({_MUJOCO_TIME.sub('', messages[0]).strip()})" if messages else ""
         raise SimulationDiverged(
             f"simulation diverged by t = {t:.3f} s: MuJoCo warning {', '.join(names)}{detail}; "
             "try a smaller --timestep or lower gains",
             time_s=t,
             cause=names[0],
         )
-
-
-def _bit(arm: Arm, brace) -> int:
-    return int(np.log2(arm.model.geom_contype[brace.pad_geom]))
-
-
-def _free(controller: PaperController) -> PaperController:
-    return PaperController(braced=False, surfaces=(), force_N=controller.force_N[:, :0],
-                           friction_K=controller.friction_K[:, :0], stick_speed_m_per_s=np.zeros(0),
-                           tasks=controller.tasks, voltage_gain_V_per_Nm=controller.voltage_gain_V_per_Nm)

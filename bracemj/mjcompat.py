@@ -104,6 +104,10 @@ def add_dcmotor(spec: mujoco.MjSpec, *, name: str, joint: str, resistance_ohm: f
     actuator.gear[0] = gear
     actuator.armature = armature_kgm2
     actuator.damping[0] = damping_Nms
+    # No limits: the file's own actuator defaults (e.g. a position servo's ctrlrange) must not clip it.
+    actuator.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    actuator.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    actuator.actlimited = mujoco.mjtLimited.mjLIMITED_FALSE
 
 
 #: ``intprm`` of a contact sensor reporting (found, force): data bits found | force, reduce

@@ -7,6 +7,8 @@
   of radius rho centred on the site) and its surface becomes a MuJoCo geom offset by rho
   (plane shifted along -n; cylinder and sphere radius R - rho), so the site's centre rests on
   C = 0; pad i collides with surface i only (its own contype bit);
+- a hand or brace named after a body (an MJCF without sites) gets a site at the body's origin,
+  and the case's ``remove_bodies`` (e.g. loose objects of the scene) are deleted;
 - a point mass ``hand_load`` at the hand site, the time step, implicitfast, the elliptic cone
   and gravity;
 - one contact sensor (found, force) per brace.
@@ -75,6 +77,20 @@ def _named(kind: str, spec: mujoco.MjSpec, name: str, *, key: str):
     return obj
 
 
+def _ensure_site(spec: mujoco.MjSpec, name: str, *, key: str):
+    """The site ``name``; if the MJCF has none but a body of that name, a new site at the body's
+    origin (so a case may name a body, as an MJCF without sites needs)."""
+    site = spec.site(name)
+    if site is not None:
+        return site
+    body = spec.body(name)
+    if body is None:
+        sites = sorted(o.name for o in spec.sites if o.name)
+        bodies = sorted(o.name for o in spec.bodies if o.name and o.name != "world")
+        raise ModelError(f"{key}: no site or body named {name!r} in the MJCF; sites: {sites}; bodies: {bodies}")
+    return body.add_site(name=name, pos=[0.0, 0.0, 0.0])
+
+
 def _quat_z_to(normal: np.ndarray) -> list[float]:
     """Unit quaternion rotating +z onto ``normal``."""
     quat = np.zeros(4)
@@ -88,9 +104,8 @@ def _add_surface(spec: mujoco.MjSpec, case: Case, i: int) -> None:
     geom = spec.worldbody.add_geom(name=f"{brace.site}_surface")
     if isinstance(s, Plane):
         n = np.asarray(s.normal)
-        center = s.project(np.asarray(case.trajectory.center_m))
         geom.type = mujoco.mjtGeom.mjGEOM_PLANE
-        geom.pos = (center - rho * n).tolist()
+        geom.pos = (np.asarray(s.point_m) - rho * n).tolist()  # drawn around the plane's point
         geom.quat = _quat_z_to(n)
         geom.size = [*PLANE_HALF_SIZE_M, PLANE_GRID_M]
     elif isinstance(s, Cylinder):
@@ -121,7 +136,7 @@ def _add_surface(spec: mujoco.MjSpec, case: Case, i: int) -> None:
 
 def _add_pad(spec: mujoco.MjSpec, case: Case, i: int) -> None:
     brace = case.braces[i]
-    site = _named("site", spec, brace.site, key=f"brace {brace.site!r} site")
+    site = _ensure_site(spec, brace.site, key=f"brace {brace.site!r} site")
     body = site.parent
     pad = body.add_geom(name=f"{brace.site}_pad", type=mujoco.mjtGeom.mjGEOM_SPHERE,
                         size=[case.pad_radius_m, 0, 0], pos=list(site.pos))
@@ -142,12 +157,14 @@ def build_spec(case: Case) -> mujoco.MjSpec:
         ModelError: The MJCF is missing or unparsable, or a joint or site is not in it.
     """
     spec = load_spec(case.mjcf_path())
+    for name in case.remove_bodies:
+        spec.delete(_named("body", spec, name, key="remove_bodies"))
     for j in case.joints:
         joint = _named("joint", spec, j, key="joints")
         if int(joint.type) not in _ONE_DOF:
             raise ModelError(f"joints: {j!r} is a {joint.type.name[8:].lower()} joint; the controller drives "
                              "hinge and slide joints only")
-    _named("site", spec, case.hand, key="hand")
+    _ensure_site(spec, case.hand, key="hand")
     if len(case.braces) > MAX_BRACES:
         raise ModelError(f"at most {MAX_BRACES} braces are supported, the case has {len(case.braces)}")
     spec.option.timestep = case.timestep_s
@@ -168,7 +185,7 @@ def build_spec(case: Case) -> mujoco.MjSpec:
                              motorconst_Nm_per_A=m.motorconst_Nm_per_A, inductance_H=m.inductance_H,
                              gear=m.gear, armature_kgm2=m.armature_kgm2, damping_Nms=damping)
     if case.load_kg > 0.0:
-        hand = _named("site", spec, case.hand, key="hand")
+        hand = _ensure_site(spec, case.hand, key="hand")
         load = hand.parent.add_body(name="hand_load", pos=list(hand.pos))
         load.mass = case.load_kg
         load.ipos = [0.0, 0.0, 0.0]  # the mass sits at the body's origin, the hand (MjSpec's unset ipos misplaces it)
@@ -180,7 +197,7 @@ def build_spec(case: Case) -> mujoco.MjSpec:
             _add_pad(spec, case, i)
     else:
         for brace in case.braces:
-            _named("site", spec, brace.site, key=f"brace {brace.site!r} site")
+            _ensure_site(spec, brace.site, key=f"brace {brace.site!r} site")
     return spec
 
 

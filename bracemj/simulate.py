@@ -24,6 +24,12 @@ from bracemj.summary import RunningSummary, RunSummary, motor_constants
 #: MuJoCo's warning counters are checked every this many steps (a divergence is reported
 #: within this many steps of its time).
 CHECK_EVERY_STEPS = 10
+#: Largest time step [s] without a warning: half of the contact's time constant (MuJoCo's
+#: default solref 0.02 s, which MuJoCo needs to be at least twice the step). The motors' L/R
+#: (0.17 s) does not limit it: the winding current is integrated exactly.
+STABLE_STEP_S = 0.01
+#: Share of physical memory a run's recording may take; a longer one is refused up front.
+MAX_RECORDING_SHARE = 0.5
 #: Steps reduced into the summary at a time (the block's buffers are all a run holds beyond
 #: its recorded samples).
 BLOCK_STEPS = 1000
@@ -64,22 +70,33 @@ class Result:
 class _Recorder:
     """Per-step buffers of one block, the kept samples and the Eq. 1 residual statistics."""
 
-    def __init__(self, *, nu: int, p: int, block: int, record_every: int) -> None:
+    def __init__(self, *, nu: int, p: int, block: int, record_every: int, nsensordata: int) -> None:
         self.record_every = record_every
         z = np.zeros
         self.rec = {"volt": z((block, 1, nu)), "cur": z((block + 1, 1, nu)), "qvel": z((block, 1, nu)),
                     "err": z((block, 1)), "found": z((block, 1, p)), "normal": z((block, 1, p)),
                     "drift": z((block, 1, p)), "rank": z((block, 1), dtype=int)}
         self.extra = {"q": z((block, nu)), "tau": z((block, nu)), "hand": z((block, 3)), "target": z((block, 3)),
-                      "brace": z((block, p, 3)), "tangential": z((block, p, 2)), "eq1": z((block, p))}
+                      "brace": z((block, p, 3)), "eq1": z((block, p)), "sens": z((block, nsensordata))}
         self.kept: dict[str, list[np.ndarray]] = {}
         self.energy_total = np.zeros(nu)
         self.res_max = np.zeros(p)
         self.res_sq = np.zeros(p)
         self.res_n = 0
 
-    def fold(self, running: RunningSummary, *, k0: int, count: int, motor, h: float, braced: bool) -> None:
+    def fold(self, running: RunningSummary, *, k0: int, count: int, motor, h: float, braced: bool,
+             contact: list[slice], targets: np.ndarray, target_normals: np.ndarray) -> None:
         rec, x = self.rec, self.extra
+        sens = x["sens"][:count]
+        tangential = np.zeros((count, len(contact), 2))
+        for j, sl in enumerate(contact):
+            rec["found"][:count, 0, j] = sens[:, sl.start]
+            rec["normal"][:count, 0, j] = sens[:, sl.start + 1]
+            tangential[:, j] = sens[:, sl.start + 2: sl.start + 4]
+        if contact:
+            off = x["brace"][:count] - targets
+            tang = off - np.sum(off * target_normals, axis=2, keepdims=True) * target_normals
+            rec["drift"][:count, 0] = np.linalg.norm(tang, axis=2)
         e, normal = running.reduce(rec, k0=k0, count=count, motor=motor)
         energy = self.energy_total + np.cumsum(e[:, 0], axis=0)
         self.energy_total = energy[-1].copy()
@@ -98,11 +115,39 @@ class _Recorder:
             "voltage_V": volt, "torque_Nm": x["tau"][:count], "power_W": volt * cur, "energy_J": energy,
             "hand_m": x["hand"][:count], "target_m": x["target"][:count], "hand_error_m": rec["err"][:count, 0],
             "brace_m": x["brace"][:count], "normal_force_N": normal[:, 0],
-            "tangential_force_N": x["tangential"][:count], "normal_force_eq1_N": x["eq1"][:count],
+            "tangential_force_N": tangential, "normal_force_eq1_N": x["eq1"][:count],
             "rank_B": rec["rank"][:count, 0],
         }
         for name, v in samples.items():
             self.kept.setdefault(name, []).append(np.array(v[keep]))
+
+
+def _physical_memory_bytes() -> int:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def _check_before_run(case: Case, arm: Arm, *, record_every: int) -> None:
+    """Refuse, before any step, a circle wholly out of reach or a recording that cannot fit;
+    warn about a time step above :data:`STABLE_STEP_S`."""
+    from bracemj.errors import CaseError, StepSizeWarning
+    from bracemj.formulation import reachable_fraction
+
+    if reachable_fraction(case, arm) == 0.0:
+        t = case.trajectory
+        raise CaseError(f"case {case.name!r}: no point of the hand's circle (centre {list(t.center_m)} m, "
+                        f"radius {t.radius_m:g} m) is within reach of the links beyond the last brace")
+    p, nv = len(case.active_braces), arm.model.nv
+    per_sample = 8 * (9 + 7 * nv + 7 * p + 2 * p)  # float64s of the recorded series per kept step
+    samples = -(-case.steps // record_every)
+    need, have = samples * per_sample, _physical_memory_bytes()
+    if need > MAX_RECORDING_SHARE * have:
+        raise CaseError(f"the recording would take {need / 2**30:.3g} GiB ({samples} samples), more than "
+                        f"{MAX_RECORDING_SHARE:.0%} of this machine's {have / 2**30:.3g} GiB: raise --record-every "
+                        f"to at least {-(-samples * record_every * per_sample // int(MAX_RECORDING_SHARE * have))}")
+    if case.timestep_s > STABLE_STEP_S:
+        warnings.warn(f"time step {case.timestep_s:g} s is above the stable step {STABLE_STEP_S:g} s (half the "
+                      "contact's 0.02 s time constant); results may be inaccurate or diverge", StepSizeWarning,
+                      stacklevel=3)
 
 
 def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None = None) -> Result:
@@ -130,13 +175,14 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
         arm = build_model(case)
     else:
         check_arm(arm, case)
+    _check_before_run(case, arm, record_every=record_every)
     loop = ClosedLoop(arm, case)
     m, d = arm.model, loop.data
     n, h = case.steps, case.timestep_s
     braces = arm.braces if case.braced else ()
     p, nu = len(braces), m.nu
     block = min(BLOCK_STEPS, n)
-    recorder = _Recorder(nu=nu, p=p, block=block, record_every=record_every)
+    recorder = _Recorder(nu=nu, p=p, block=block, record_every=record_every, nsensordata=m.nsensordata)
     rec, x = recorder.rec, recorder.extra
     running = RunningSummary(n=1, nu=nu, p=p, h=h)
     motor = motor_constants([arm])
@@ -150,34 +196,30 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
         k0 = 0
         while k0 < n:
             count = min(block, n - k0)
+            volt, cur, qvel, err = rec["volt"][:, 0], rec["cur"][:, 0], rec["qvel"][:, 0], rec["err"][:, 0]
+            q, tau, hand, target, brace = x["q"], x["tau"], x["hand"], x["target"], x["brace"]
+            sens, rank, eq1 = x["sens"], rec["rank"][:, 0], x["eq1"]
             for i in range(count):
                 cmd = loop.step()
                 st = loop.last_state
-                rec["volt"][i, 0] = d.ctrl
-                rec["cur"][i + 1, 0] = d.act
-                rec["qvel"][i, 0] = st.qvel[0]
-                rec["err"][i, 0] = cmd.hand_error_m[0]
-                x["q"][i] = st.qpos[0]
-                x["tau"][i] = cmd.torque_Nm[0]
-                x["hand"][i] = st.site_pos_m[0, 0]
-                x["target"][i] = cmd.hand_target_m[0]
+                volt[i] = d.ctrl
+                cur[i + 1] = d.act
+                qvel[i] = st.qvel[0]
+                err[i] = cmd.hand_error_m[0]
+                q[i] = st.qpos[0]
+                tau[i] = cmd.torque_Nm[0]
+                hand[i] = st.site_pos_m[0, 0]
+                target[i] = cmd.hand_target_m[0]
                 if p:
-                    sens = d.sensordata
-                    for j, sl in enumerate(contact):
-                        rec["found"][i, 0, j] = sens[sl.start]
-                        rec["normal"][i, 0, j] = sens[sl.start + 1]
-                        x["tangential"][i, j] = sens[sl.start + 2: sl.start + 4]
-                    pos = st.site_pos_m[0, 1:]
-                    x["brace"][i] = pos
-                    off = pos - targets
-                    tang = off - np.sum(off * target_normals, axis=1, keepdims=True) * target_normals
-                    rec["drift"][i, 0] = np.linalg.norm(tang, axis=1)
-                    rec["rank"][i, 0] = cmd.rank_B[0]
-                    x["eq1"][i] = loop.eq1_normal_force()
+                    sens[i] = d.sensordata
+                    brace[i] = st.site_pos_m[0, 1:]
+                    rank[i] = cmd.rank_B[0]
+                    eq1[i] = loop.eq1_normal_force()
                 if (k0 + i) % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
                     loop.check(messages, time_s=(k0 + i + 1) * h)
             loop.check(messages, time_s=(k0 + count) * h)
-            recorder.fold(running, k0=k0, count=count, motor=motor, h=h, braced=p > 0)
+            recorder.fold(running, k0=k0, count=count, motor=motor, h=h, braced=p > 0, contact=contact,
+                          targets=targets, target_normals=target_normals)
             if running.count:
                 t_bad = float(running.diverged_s[0])
                 raise SimulationDiverged(f"simulation diverged at t = {t_bad:.3f} s: non-finite state",

@@ -220,7 +220,8 @@ class RunningSummary:
                 lost, lost_late, first, made = self._contact(i, j, steps)
                 braces.append(BraceSummary(
                     site=b.site, force_N=b.force_N,
-                    normal_force_mean_after_3s_N=ok(float(self.normal_sum[i, j] / self.late_steps) if has_late else None),
+                    normal_force_mean_after_3s_N=ok(
+                        float(self.normal_sum[i, j] / self.late_steps) if has_late else None),
                     normal_force_min_after_3s_N=ok(float(self.normal_min[i, j]) if has_late else None),
                     eq1_residual_max_N=None, eq1_residual_rms_N=None,
                     contact_lost_s=lost, contact_lost_after_3s_s=lost_late, contact_lost_first_s=first,

@@ -28,6 +28,10 @@ from bracemj.errors import CaseError
 
 #: World axes tried in turn for a reference direction normal to a given vector.
 _AXES = np.eye(3)
+#: A vector whose norm is this close to 1 is already unit: v / |v| of a 3-vector has a norm
+#: within a few ulps of 1, and dividing again would move it by an ulp each time (a case would
+#: not survive to_dict -> from_dict unchanged) [-].
+_UNIT_RTOL = 8 * np.finfo(float).eps
 
 
 def unit(vector: Any, *, what: str) -> tuple[float, float, float]:
@@ -39,7 +43,9 @@ def unit(vector: Any, *, what: str) -> tuple[float, float, float]:
     norm = float(np.linalg.norm(v))
     if not (np.isfinite(v).all() and norm > 0.0):
         raise CaseError(f"{what} must be a finite non-zero 3-vector, got {vector!r}")
-    return tuple(float(x) for x in v / norm)  # type: ignore[return-value]
+    if abs(norm - 1.0) > _UNIT_RTOL:  # a unit vector is kept as given, so that unit(unit(v)) == unit(v)
+        v = v / norm
+    return tuple(float(x) for x in v)  # type: ignore[return-value]
 
 
 def point3(value: Any, *, what: str) -> tuple[float, float, float]:

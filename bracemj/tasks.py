@@ -1,5 +1,5 @@
-"""The null-space tasks of Eq. 24: each gives task rows R (k x nv) and a PD force e (k), and
-contributes R^T e to l. Parameters carry a leading batch axis (n runs).
+"""The null-space tasks of Eq. 24. Each has task rows R (k x nv) and a PD force e (k) and
+adds R^T e to l; parameters carry a leading batch axis (n runs).
 
 - :class:`PointTask`: a site follows the circle along the axes it can move in (the hand);
 - :class:`TangentialTask`: a braced site is held at its target along its surface (the paper's
@@ -7,6 +7,12 @@ contributes R^T e to l. Parameters carry a leading batch axis (n runs).
   used (w the plane's normal), in 3-D both tangents;
 - :class:`PostureTask`: joint-space PD toward the initial posture, projected into the null
   space of the other tasks' rows.
+
+A task whose rows are a constant combination of the sites' Jacobian rows (a point task, a
+tangential task on a plane) is *linear*: it gives the weights W (k x 3S) of R = W J_sites,
+its gains per row and its reference (r_d, rdot_d) along its rows, and the controller evaluates
+all linear tasks at once (:class:`bracemj.controller.PaperController`). The others evaluate
+themselves.
 """
 
 from __future__ import annotations
@@ -20,16 +26,25 @@ from bracemj.surfaces import Surface, perpendicular
 
 
 class Task(Protocol):
-    """What the controller asks of a task."""
+    """What the controller asks of a task that is not linear."""
 
-    def evaluate(self, state, rdot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(rows (n, k, nv) [m/rad], e (n, k) [N]) at ``state``; ``rdot`` (n, 1 + p, 3) [m/s]."""
+    linear: bool
+
+    def evaluate(self, state, rdot: np.ndarray, prior_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rows (n, k, nv) [m/rad], e (n, k) [N]) at ``state``; ``rdot`` (n, S, 3) [m/s]; ``prior_rows``
+        the rows of the tasks before it (n, K, nv)."""
         ...
+
+
+def _weights(axes: np.ndarray, site_index: int, n_sites: int) -> np.ndarray:
+    w = np.zeros((axes.shape[0], 3 * n_sites))
+    w[:, 3 * site_index: 3 * site_index + 3] = axes
+    return w
 
 
 @dataclasses.dataclass(frozen=True)
 class PointTask:
-    """Site ``site_index`` of the state follows r_d(t) = c + rho (cos wt u + sin wt v) along ``axes``.
+    """Site ``site_index`` follows r_d(t) = c + rho (cos wt u + sin wt v) along ``axes`` (linear).
 
     .. math::
         e = K_p\\,P(r_d - r) + K_d\\,P(\\dot r_d - \\dot r),\\qquad R = P J.
@@ -55,29 +70,19 @@ class PointTask:
     v: np.ndarray
     kp_N_per_m: np.ndarray
     kd_Ns_per_m: np.ndarray
+    linear = True
 
-    def target(self, time_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """(r_d, rdot_d) at t, each (n, 3) [m, m/s]."""
-        wt = (self.omega_rad_per_s * time_s)[:, None]
-        c, s = np.cos(wt), np.sin(wt)
+    def site_weights(self, n_sites: int) -> np.ndarray:
+        """W (k, 3 n_sites): R = W J_sites."""
+        return _weights(self.axes, self.site_index, n_sites)
+
+    def reference_terms(self) -> tuple[np.ndarray, ...]:
+        """(X0, XU, XV, VU, VV), each (n, k): along the rows, r_d = X0 + cos(wt) XU + sin(wt) XV
+        [m] and rdot_d = cos(wt) VV - sin(wt) VU [m/s]."""
+        p = self.axes.T
         rho = self.radius_m[:, None]
-        pos = self.center_m + rho * (c * self.u + s * self.v)
-        vel = (rho * self.omega_rad_per_s[:, None]) * (-s * self.u + c * self.v)
-        return pos, vel
-
-    def evaluate(self, state, rdot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(P J, K_p P(r_d - r) + K_d P(rdot_d - rdot))."""
-        pos, vel = self.target(state.time_s)
-        i = self.site_index
-        rows = np.matmul(self.axes, state.site_jac[:, i])
-        e = (self.kp_N_per_m[:, None] * ((pos - state.site_pos_m[:, i]) @ self.axes.T)
-             + self.kd_Ns_per_m[:, None] * ((vel - rdot[:, i]) @ self.axes.T))
-        return rows, e
-
-    def target_and_error(self, state) -> tuple[np.ndarray, np.ndarray]:
-        """(r_d (n, 3) [m], ||P(r_d - r)|| (n,) [m])."""
-        pos, _ = self.target(state.time_s)
-        return pos, np.linalg.norm((pos - state.site_pos_m[:, self.site_index]) @ self.axes.T, axis=-1)
+        rw = rho * self.omega_rad_per_s[:, None]
+        return (self.center_m @ p, (rho * self.u) @ p, (rho * self.v) @ p, (rw * self.u) @ p, (rw * self.v) @ p)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,7 +92,8 @@ class TangentialTask:
     .. math::
         e = K_p\\,T(r_t - r) - K_d\\,T\\dot r,\\qquad R = T J,
 
-    with T the tangent rows at the site's current position (one row in the plane of a planar arm).
+    with T the tangent rows at the site's position (one row in the plane of a planar arm). On
+    a plane T is constant and the task is linear.
 
     Attributes:
         site_index: Index into ``State.site_pos_m`` (1 + brace index).
@@ -105,6 +111,11 @@ class TangentialTask:
     kp_N_per_m: np.ndarray
     kd_Ns_per_m: np.ndarray
 
+    @property
+    def linear(self) -> bool:
+        """On a plane the tangents are constant."""
+        return self.surface.flat
+
     def tangents(self, pos_m: np.ndarray) -> np.ndarray:
         """T at the site positions, (n, k, 3) [-]."""
         nrm = self.surface.normal_at(pos_m)
@@ -114,8 +125,19 @@ class TangentialTask:
         t1 = np.stack([perpendicular(n) for n in nrm])
         return np.stack([t1, np.cross(nrm, t1)], axis=1)
 
-    def evaluate(self, state, rdot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(T J, K_p T(r_t - r) - K_d T rdot)."""
+    def site_weights(self, n_sites: int) -> np.ndarray:
+        """W (k, 3 n_sites) of a plane's constant tangents."""
+        return _weights(self.tangents(self.target_m[:1])[0], self.site_index, n_sites)
+
+    def reference_terms(self) -> tuple[np.ndarray, ...]:
+        """(X0, XU, XV, VU, VV) as for :meth:`PointTask.reference_terms`: a fixed target."""
+        t = self.tangents(self.target_m[:1])[0]
+        x0 = self.target_m @ t.T
+        zero = np.zeros_like(x0)
+        return (x0, zero, zero, zero, zero)
+
+    def evaluate(self, state, rdot: np.ndarray, prior_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T J, K_p T(r_t - r) - K_d T rdot) on a curved surface."""
         i = self.site_index
         pos = state.site_pos_m[:, i]
         t = self.tangents(pos)
@@ -127,28 +149,27 @@ class TangentialTask:
 
 @dataclasses.dataclass(frozen=True)
 class PostureTask:
-    """Joint PD toward ``qref_rad`` in the null space of the rows of ``prior`` tasks.
+    """Joint PD toward ``qref_rad`` in the null space of the rows of the tasks before it.
 
     .. math::
         \\tau_p = (I - R^T (R R^T)^{-1} R)\\,(K_p (q_{ref} - q) - K_d \\dot q).
 
     Attributes:
-        prior: The tasks whose rows R it must not disturb.
         qref_rad: (n, nv) [rad].
         kp_Nm_per_rad: (n,) [N m/rad].
         kd_Nms_per_rad: (n,) [N m s/rad].
     """
 
-    prior: tuple
     qref_rad: np.ndarray
     kp_Nm_per_rad: np.ndarray
     kd_Nms_per_rad: np.ndarray
+    linear = False
 
-    def evaluate(self, state, rdot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(I - R^+ R rows, e): returned as rows = identity projected, so that rows^T e = tau_p."""
+    def evaluate(self, state, rdot: np.ndarray, prior_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(identity rows, tau_p): rows^T e = tau_p."""
         raw = (self.kp_Nm_per_rad[:, None] * (self.qref_rad - state.qpos)
                - self.kd_Nms_per_rad[:, None] * state.qvel)
-        r = np.concatenate([t.evaluate(state, rdot)[0] for t in self.prior], axis=1)
+        r = prior_rows
         x = np.linalg.solve(np.matmul(r, np.swapaxes(r, -1, -2)), np.matmul(r, raw[:, :, None]))
         projected = raw - np.matmul(np.swapaxes(r, -1, -2), x)[..., 0]
         nv = raw.shape[1]

@@ -1,12 +1,21 @@
-"""The `bracemj simulate` command: outputs, and one clear line with exit code 2 on bad input."""
+"""The `bracemj simulate` and `bracemj cases` commands: outputs, case options, and one clear
+line with exit code 2 on bad input, before any work and with nothing written."""
+
+from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
+from bracemj.case import load_case, shipped_cases
 from bracemj.cli import main
+
+#: Simulated time of runs that must be refused (short, so a miss is cheap) [s].
+PROBE_DURATION_S = "0.1"
 
 
 def _run(argv, capsys):
@@ -29,19 +38,37 @@ def _run(argv, capsys):
         (["--duration", "0"], "duration_s must be > 0"),
         (["--timestep", "0"], "timestep_s must be > 0"),
         (["--timestep", "-0.001"], "timestep_s must be > 0"),
-        (["--hand0", "0.9"], "expected 2 arguments"),
-        (["--bogus"], "unrecognized arguments: --bogus"),
+        (["--hand0", "0.9"], "--hand0 takes Y Z or X Y Z"),
+        (["--force", "10", "20"], "--force takes 1 or 1 values"),
+        (["--force", "-5"], "force_N must be >= 0"),
+        (["--friction", "-0.1"], "friction must be >= 0"),
+        (["--controller-friction", "1"], "controller_friction must be in [0, 1)"),
+        (["--record-every", "0"], "--record-every must be >= 1"),
+        (["--bogus"], "unrecognized arguments: --bogus (see 'bracemj simulate --help')"),
         (["--load", "heavy"], "invalid float value"),
         (["--reducer-side", "gearbox"], "invalid choice"),
+        (["--case", "papr"], "no shipped case named 'papr'"),
+        # abbreviations are off: a prefix of an option is not that option
+        (["--dur", "1"], "unrecognized arguments: --dur"),
+        (["--controller", "0.1"], "unrecognized arguments: --controller"),
+        (["--record", "2"], "unrecognized arguments: --record"),
     ],
 )
 def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, args, fragment):
     out_dir = tmp_path / "out"
-    rc, _, err = _run(["simulate", "--duration", "0.1", "--out", str(out_dir), *args], capsys)
-    assert rc == 2
+    rc, _, err = _run(["simulate", "--duration", PROBE_DURATION_S, "--out", str(out_dir), *args], capsys)
+    assert rc == 2, err
     assert fragment in err
     assert len(err.strip().splitlines()) == 1 and err.startswith("bracemj")
     assert not out_dir.exists()
+
+
+def test_empty_output_folder_is_refused(tmp_path, monkeypatch, capsys):
+    """``--out ''`` would write into the current folder: one line, exit 2, nothing written."""
+    monkeypatch.chdir(tmp_path)
+    rc, _, err = _run(["simulate", "--duration", PROBE_DURATION_S, "--out", ""], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "--out" in err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_divergence_exit_1_names_time(tmp_path, capsys):
@@ -49,7 +76,7 @@ def test_divergence_exit_1_names_time(tmp_path, capsys):
     # f_nd = 1e7 N asks for ~1e7 V: MuJoCo flags the control as huge and the run diverges.
     rc, _, err = _run(["simulate", "--duration", "0.5", "--force", "1e7", "--out", str(out_dir)], capsys)
     assert rc == 1
-    assert "diverged by t = 0.0" in err and "mjWARN_BADQACC" in err and "Time = " in err
+    assert "diverged by t = 0.0" in err and "mjWARN_BADQACC" in err
     assert len(err.strip().splitlines()) == 1
     assert not out_dir.exists()
 
@@ -64,17 +91,46 @@ def test_unusable_output_path_is_one_line(tmp_path, capsys):
 def test_simulate_writes_outputs_and_json(tmp_path):
     out_dir = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "bracemj", "simulate", "--duration", "0.5", "--out", str(out_dir), "--json"],
+        [sys.executable, "-m", "bracemj", "simulate", "--case", "paper", "--duration", "0.5", "--out", str(out_dir),
+         "--json"],
         capture_output=True, text=True, check=False,
     )
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert summary == json.loads((out_dir / "summary.json").read_text())
-    assert (out_dir / "timeseries.npz").is_file()
-    assert summary["scenario"]["duration_s"] == 0.5
+    assert summary["scenario"]["duration_s"] == 0.5 and summary["scenario"]["name"] == "paper"
+    with np.load(out_dir / "timeseries.npz") as z:
+        assert z["t_s"].shape == (500,)
+
+
+def test_options_override_the_case(tmp_path, capsys):
+    """--force per brace, --friction on every surface, --brace lifted onto an inclined plane."""
+    out = tmp_path / "six"
+    rc, stdout, err = _run(["simulate", "--case", "six-link-two-braces", "--duration", "0.05", "--force", "12", "18",
+                            "--friction", "0", "--json", "--out", str(out)], capsys)
+    assert rc == 0, err
+    braces = json.loads(stdout)["scenario"]["brace"]
+    assert [b["force_N"] for b in braces] == [12.0, 18.0] and [b["friction"] for b in braces] == [0.0, 0.0]
+    rc, stdout, err = _run(["simulate", "--case", "incline", "--duration", "0.05", "--brace", "0.45", "--json",
+                            "--out", str(tmp_path / "incline")], capsys)
+    assert rc == 0, err
+    (b,) = json.loads(stdout)["scenario"]["brace"]
+    n, p = np.asarray(b["normal"]), np.asarray(b["point_m"])
+    assert b["target_m"][1] == 0.45 and abs(n @ (np.asarray(b["target_m"]) - p)) <= 1e-12
+    assert math.isclose(b["target_m"][2], -n[1] / n[2] * 0.45, abs_tol=1e-12)
 
 
 def test_human_summary(tmp_path, capsys):
     rc, out, _ = _run(["simulate", "--duration", "3.5", "--free", "--out", str(tmp_path / "f")], capsys)
     assert rc == 0
     assert "free arm" in out and "energy E_sum(T)" in out and "hand error after 3 s" in out
+
+
+def test_cases_lists_every_shipped_case(capsys):
+    rc, out, _ = _run(["cases"], capsys)
+    assert rc == 0
+    lines = out.strip().splitlines()
+    assert [line.split()[0] for line in lines] == sorted(shipped_cases())
+    for line in lines:
+        case = load_case(line.split()[0])
+        assert f"{len(case.joints)} joints" in line

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from bracemj.errors import ModelError, ScenarioError
+from bracemj.errors import CaseError, ModelError
 from bracemj.ik import SiteTarget, solve_posture
 from bracemj.kinematics import initial_posture
 
@@ -133,13 +133,13 @@ def test_spatial_arm_reaches_point(spatial, q_true):
 def test_joint_range_blocks_target(spatial):
     # Straight up needs shoulder = -pi/2, outside its +-1.5 rad range.
     straight_up = (0.1, -0.2, 0.4 + 0.8)
-    with pytest.raises(ScenarioError, match="'tip'"):
+    with pytest.raises(CaseError, match="'tip'"):
         solve_posture(spatial, targets=[SiteTarget("tip", straight_up)], q0=np.array([0.0, -1.0, -0.1]))
 
 
 @pytest.mark.parametrize("axes", [None, ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0))])
 def test_unreachable_names_site(planar, axes):
-    with pytest.raises(ScenarioError, match=r"site 'hand' stays 1 m from its target") as info:
+    with pytest.raises(CaseError, match=r"site 'hand' stays 1 m from its target") as info:
         solve_posture(planar, targets=[SiteTarget("hand", (0.0, 3.0, 0.0), axes=axes)], q0=np.full(4, 0.1))
     assert "\n" not in str(info.value)
     assert "nearest it reached is (0, 2, 0) m" in str(info.value)

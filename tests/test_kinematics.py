@@ -1,4 +1,4 @@
-"""Closed-form IK of the 2-link sub-chains and the initial posture."""
+"""Closed-form IK of the 2-link sub-chains and the initial posture of every case."""
 
 import math
 
@@ -6,13 +6,18 @@ import mujoco
 import numpy as np
 import pytest
 
-from bracemj import Scenario, ScenarioError
+from bracemj.case import load_case, paper_case, shipped_cases
+from bracemj.errors import CaseError
+from bracemj.formulation import initial_data
 from bracemj.kinematics import initial_posture, two_link_fk, two_link_ik
-from bracemj.model import build_model, initial_data, mjcf_dir
-from bracemj.scenario import LINK_LENGTHS_M
+from bracemj.model import build_model, mjcf_dir
 
 # IK followed by FK is exact up to a few ulps of the link lengths (1 m scale): 1e-12 m.
 ROUND_TRIP_M = 1e-12
+PAPER_LENGTHS_M = (0.5, 0.5, 0.5, 0.5)  # Sec. 4: l_i = 0.5 m
+# The numerical IK (bracemj.ik.solve_posture) stops within 1e-9 m of every target; the closed form
+# of the paper's arm is exact to round-off.
+IK_M = 1e-9
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -35,22 +40,35 @@ def test_full_extension_is_reachable():
 
 @pytest.mark.parametrize("point", [(1.2, 0.0), (0.8, 0.8), (3.0, 3.0)])
 def test_out_of_reach_is_an_error(point):
-    with pytest.raises(ScenarioError, match="reachable distances are 0 to 1 m"):
+    with pytest.raises(CaseError, match="reachable distances are 0 to 1 m"):
         two_link_ik(*point, l1=0.5, l2=0.5, what="elbow")
 
 
 def test_initial_posture_places_elbow_and_hand():
-    s = Scenario(brace_y_m=0.55, hand0_m=(0.8, 0.6))
-    arm = build_model(s)
-    d = initial_data(arm, s)
-    np.testing.assert_allclose(d.site_xpos[arm.elbow_site], [0.0, 0.55, 0.0], atol=ROUND_TRIP_M)
+    case = paper_case().replace_brace(0, target_m=(0.0, 0.55, 0.0)).replace(hand0_m=(0.0, 0.8, 0.6))
+    arm = build_model(case)
+    d = initial_data(case, arm)
+    (brace,) = arm.braces
+    np.testing.assert_allclose(d.site_xpos[brace.site], [0.0, 0.55, 0.0], atol=ROUND_TRIP_M)
     np.testing.assert_allclose(d.site_xpos[arm.hand_site], [0.0, 0.8, 0.6], atol=ROUND_TRIP_M)
     # elbow-up: joint 2 (end of link 1) above the table
     assert d.xpos[arm.model.body("link2").id][2] > 0.0
+    assert np.all(d.qvel == 0.0) and np.all(d.act == 0.0) and d.time == 0.0
+
+
+@pytest.mark.parametrize("name", sorted(shipped_cases()))
+def test_every_case_starts_with_its_braces_and_hand_on_target(name):
+    case = load_case(name)
+    arm = build_model(case)
+    d = initial_data(case, arm)
+    for brace, ids in zip(case.braces, arm.braces, strict=True):
+        np.testing.assert_allclose(d.site_xpos[ids.site], brace.target_m, atol=IK_M)
+        assert abs(float(brace.surface.value(d.site_xpos[ids.site]))) <= IK_M
+    np.testing.assert_allclose(d.site_xpos[arm.hand_site], case.initial_hand_m, atol=IK_M)
 
 
 def test_keyframe_is_the_paper_start():
     model = mujoco.MjModel.from_xml_path(str(mjcf_dir() / "scene.xml"))
-    q = initial_posture(elbow=(0.4, 0.0), hand=(0.9, 0.5), lengths=LINK_LENGTHS_M)
+    q = initial_posture(elbow=(0.4, 0.0), hand=(0.9, 0.5), lengths=PAPER_LENGTHS_M)
     # the keyframe is written with 10 decimals
     np.testing.assert_allclose(model.key("braced").qpos, q, atol=1e-10)

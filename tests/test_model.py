@@ -1,99 +1,213 @@
-"""The MJCF carries the paper's parameters, and every scene steps without MuJoCo warnings."""
+"""The model a case builds through MjSpec carries the paper's physics, checked against closed
+forms (not against the code that built it): the composite inertia of uniform rods plus the
+reflected rotor inertia, the viscous friction, the motor's electrical response, the pads and
+surfaces that put a braced site's centre on C = 0; and the model is refused when it does not
+match the case, every shipped scene and case steps without MuJoCo warnings, and a user's own
+MJCF gets exactly its dcmotors and no stray contacts."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
-from bracemj import ModelError, Scenario
-from bracemj.mjcompat import captured_warnings, dcmotor_constants, full_mass_matrix
-from bracemj.model import MOTORS, build_model, initial_data, load_spec, mjcf_dir
+from bracemj.case import Brace, Case, Posture, Trajectory, load_case, paper_case, shipped_cases
+from bracemj.errors import ModelError
+from bracemj.formulation import initial_data
+from bracemj.loop import ClosedLoop
+from bracemj.mjcompat import captured_warnings
+from bracemj.model import build_model, load_spec, mjcf_dir, model_key
+from bracemj.simulate import simulate
+from bracemj.surfaces import Plane
 
-# Paper, Sec. 4
+# The paper, Sec. 4: links, joints and motors (Table 1).
 MASS_KG, LENGTH_M = 1.0, 0.5
-D_JOINT = 2.9
-K_MOTOR, R_OHM, L_H, I_ROTOR, GEAR, D_REDUCER = 0.2, 0.6, 0.1, 1.64e-4, 3.0, 0.1
+D_JOINT_NMS = 2.9
+K_NM_PER_A, R_OHM, L_H, I_ROTOR_KGM2, GEAR, D_REDUCER_NMS = 0.2, 0.6, 0.1, 1.64e-4, 3.0, 0.1
+# Composite inertia: entries ~ 1 kg m^2 from ~20 products of metre-scale terms, and arm.xml's
+# I = 0.020833333333333 (m l^2/12 to 14 digits, 3e-16 kg m^2 off): 1e-12 kg m^2.
+INERTIA_ATOL = 1e-12
+# MuJoCo integrates the winding current exactly over a step (the tests of bracemj.energy):
+# the samples lie on the closed form to round-off.
+CURRENT_RTOL = 1e-10
+
+USER_ARM = Path(__file__).resolve().parent / "data" / "user_arm.xml"
+USER_JOINTS = ("shoulder", "upper", "elbow_j", "fore", "wrist_j")
+USER_DAMPING_NMS = 1.0  # the user's file: <joint damping="1">
 
 
-def test_paper_parameters():
-    arm = build_model(Scenario())
-    m = arm.model
-    for j in range(1, 5):
-        body = m.body(f"link{j}")
-        assert body.mass[0] == MASS_KG
-        # uniform slender rod about its centre, axis x: m l^2 / 12
-        assert body.inertia[0] == pytest.approx(MASS_KG * LENGTH_M**2 / 12, rel=1e-9)
-        assert body.ipos[1] == pytest.approx(LENGTH_M / 2)
-        assert m.joint(f"joint{j}").damping[0] == D_JOINT
-    for name in MOTORS:
-        c = dcmotor_constants(m, m.actuator(name).id)
-        assert c == pytest.approx(
-            {"resistance_ohm": R_OHM, "motorconst_Nm_per_A": K_MOTOR, "inductance_H": L_H,
-             "gear": GEAR, "armature_kgm2": I_ROTOR, "damping_Nms": D_REDUCER},
-            rel=1e-12,
-        )
-    np.testing.assert_allclose(arm.voltage_gain_V_per_Nm, R_OHM / (GEAR * K_MOTOR))
+def user_case(**changes) -> Case:
+    """A case for the user's 5-link arm in the x-z plane: the knuckle braced on the floor-level
+    table z = 0 at x = 0.6 m, the tool on a circle in the x-z plane (normal y)."""
+    case = Case(
+        name="user-arm", mjcf=str(USER_ARM), hand="tool", joints=USER_JOINTS, duration_s=1.0,
+        trajectory=Trajectory(center_m=(1.1, 0.0, 0.35), radius_m=0.1, normal=(0.0, 1.0, 0.0)),
+        braces=(Brace("knuckle", Plane(point_m=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0)), 20.0, (0.6, 0.0, 0.0)),),
+        q0_rad=(0.8, -1.6, 1.2, 0.5, 0.3), posture=Posture(kp_Nm_per_rad=20.0, kd_Nms_per_rad=5.0),
+    )
+    return case.replace(**changes) if changes else case
 
 
-def _mass_matrix(spec: mujoco.MjSpec, q) -> np.ndarray:
-    m = spec.compile()
-    d = mujoco.MjData(m)
+def _forward(arm, q, qdot=None) -> mujoco.MjData:
+    d = mujoco.MjData(arm.model)
     d.qpos[:] = q
-    mujoco.mj_forward(m, d)
-    return full_mass_matrix(m, d, np.zeros((m.nv, m.nv)))
+    if qdot is not None:
+        d.qvel[:] = qdot
+    mujoco.mj_forward(arm.model, d)
+    return d
 
 
-def test_reflected_rotor_inertia_in_mass_matrix():
-    q = Scenario().initial_q()
-    with_rotor = _mass_matrix(load_spec(), q)
-    spec = load_spec()
-    for name in MOTORS:
-        spec.actuator(name).armature = 0.0
-    without = _mass_matrix(spec, q)
-    # M = M_links + k^2 I_m on the diagonal, exactly (up to round-off of ~1 kg m^2 entries).
-    np.testing.assert_allclose(with_rotor - without, np.eye(4) * GEAR**2 * I_ROTOR, atol=1e-14)
+def _planar_mass_matrix(q, *, load_kg: float) -> np.ndarray:
+    """M of the paper's arm at q: uniform rods in the y-z plane, relative angles about x,
+    M_ij = sum_{k >= max(i,j)} [I_k + m_k (c_k - s_i).(c_k - s_j)] + M_load (h - s_i).(h - s_j)
+    + delta_ij k^2 I_m, with s_i the joints, c_k the rods' centres and h the hand."""
+    theta = np.cumsum(q)
+    along = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    joints = np.vstack([[0.0, 0.0], np.cumsum(LENGTH_M * along, axis=0)])     # s_1..s_4 and the hand
+    centres = joints[:-1] + 0.5 * LENGTH_M * along
+    n = len(q)
+    m = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            for k in range(max(i, j), n):
+                m[i, j] += MASS_KG * LENGTH_M**2 / 12 + MASS_KG * (centres[k] - joints[i]) @ (centres[k] - joints[j])
+            m[i, j] += load_kg * (joints[-1] - joints[i]) @ (joints[-1] - joints[j])
+    return m + np.eye(n) * GEAR**2 * I_ROTOR_KGM2
 
 
-def test_reducer_friction_side():
-    q = Scenario().initial_q()
-    for side, expected in (("rotor", D_JOINT + GEAR**2 * D_REDUCER), ("joint", D_JOINT + D_REDUCER)):
-        s = Scenario(reducer_friction_side=side)
-        arm = build_model(s)
-        d = initial_data(arm, s)
-        d.qvel[:] = 1.0
-        d.qpos[:] = q
-        mujoco.mj_forward(arm.model, d)
-        np.testing.assert_allclose(d.qfrc_passive, -expected, rtol=1e-12)
+@pytest.mark.parametrize("load_kg", [0.0, 0.6])
+def test_mass_matrix_is_rods_plus_reflected_rotor_inertia(load_kg):
+    arm = build_model(paper_case().replace(load_kg=load_kg))
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = rng.uniform(-math.pi, math.pi, 4)
+        full = np.zeros((4, 4))
+        mujoco.mj_fullM(arm.model, _forward(arm, q), full)
+        np.testing.assert_allclose(full, _planar_mass_matrix(q, load_kg=load_kg), rtol=0, atol=INERTIA_ATOL)
+
+
+@pytest.mark.parametrize(("side", "damping"), [("rotor", D_JOINT_NMS + GEAR**2 * D_REDUCER_NMS),
+                                               ("joint", D_JOINT_NMS + D_REDUCER_NMS)])
+def test_viscous_friction_is_joint_plus_reducer(side, damping):
+    """D + k^2 d_m with d_m on the rotor (the paper's Eq. 20), D + d_m with d_m on the joint."""
+    arm = build_model(paper_case().replace(reducer_friction_side=side))
+    qdot = np.random.default_rng(1).uniform(-2.0, 2.0, 4)
+    d = _forward(arm, [0.3, -0.6, 0.9, -1.2], qdot)
+    np.testing.assert_allclose(d.qfrc_passive, -damping * qdot, rtol=1e-13)
+
+
+def test_motor_is_the_papers_dc_motor():
+    """Table 1's motor, from its response (Eqs. 20-22): the joints held still under constant
+    voltages V give I(t) = V/R (1 - exp(-t R/L)) and joint torque k K I; held turning at w with
+    no voltage, the back-EMF K k w drives I(t) = -(K k w / R)(1 - exp(-t R/L)); the reflected
+    rotor inertia and friction are in the tests above."""
+    arm = build_model(paper_case().replace(braced=False))
+    m = arm.model
+    m.opt.gravity[:] = 0.0
+    h = m.opt.timestep
+    held = np.array([1.0, -2.0, 3.0, 0.5]), np.zeros(4)          # [V], [rad/s]
+    turning = np.zeros(4), np.array([1.0, -0.5, 2.0, 0.0])
+    for volts, speed in (held, turning):
+        d = mujoco.MjData(m)
+        for k in range(1, 201):
+            d.ctrl[:] = volts
+            d.qpos[:] = 0.0
+            d.qvel[:] = speed
+            mujoco.mj_step(m, d)
+            expected = (volts - K_NM_PER_A * GEAR * speed) / R_OHM * (1.0 - math.exp(-k * h * R_OHM / L_H))
+            np.testing.assert_allclose(d.act, expected, rtol=CURRENT_RTOL, atol=1e-13)
+        # The torque applied over the next step is k K times the current at that step's end
+        # (the dcmotor's actearly): the winding current integrated one more step.
+        d.qpos[:], d.qvel[:] = 0.0, speed
+        mujoco.mj_forward(m, d)
+        current_next = (volts - K_NM_PER_A * GEAR * speed) / R_OHM * (1.0 - math.exp(-(k + 1) * h * R_OHM / L_H))
+        np.testing.assert_allclose(d.qfrc_actuator, GEAR * K_NM_PER_A * current_next, rtol=CURRENT_RTOL, atol=1e-13)
+    np.testing.assert_allclose(arm.voltage_gain_V_per_Nm, R_OHM / (GEAR * K_NM_PER_A), rtol=1e-15)
 
 
 def test_hand_load_is_a_point_mass_at_the_hand():
-    arm = build_model(Scenario(load_kg=0.6))
+    case = paper_case().replace(load_kg=0.6)
+    arm = build_model(case)
     m = arm.model
     load = m.body("hand_load")
     assert load.mass[0] == 0.6 and np.all(load.inertia == 0.0)
-    np.testing.assert_allclose(load.pos, m.site_pos[arm.hand_site])
-    np.testing.assert_allclose(load.ipos, 0.0)  # the mass sits at the hand, not offset from it
-    d = initial_data(arm, Scenario(load_kg=0.6))
+    d = initial_data(case, arm)
     np.testing.assert_allclose(d.xipos[load.id], d.site_xpos[arm.hand_site], atol=1e-12)
-    assert m.body_subtreemass[m.body("link1").id] == pytest.approx(4.6)
+    assert m.body_subtreemass[m.body("link1").id] == pytest.approx(4 * MASS_KG + 0.6, rel=1e-14)
 
 
-def test_table_and_friction():
-    free = build_model(Scenario(braced=False))
-    assert free.table_geom == -1
-    smooth = build_model(Scenario(table_friction=0.0))
-    assert smooth.model.geom_condim[smooth.table_geom] == 1
-    rough = build_model(Scenario(table_friction=0.7))
-    assert rough.model.geom_friction[rough.table_geom, 0] == 0.7
-    assert rough.model.geom_friction[rough.pad_geom, 0] == 0.0  # so the table's mu governs
+@pytest.mark.parametrize("name", sorted(shipped_cases()))
+def test_only_pads_and_their_surfaces_collide(name):
+    """Pad i (a sphere of the pad radius at its site) collides with surface i only; the arm's
+    own geoms with nothing."""
+    case = load_case(name)
+    arm = build_model(case)
+    m = arm.model
+    colliding = {i for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]}
+    assert colliding == {g for b in arm.braces for g in (b.pad_geom, b.surface_geom)}
+    for i, b in enumerate(arm.braces):
+        assert m.geom_size[b.pad_geom, 0] == case.pad_radius_m and m.geom_bodyid[b.pad_geom] == b.body
+        np.testing.assert_allclose(m.geom_pos[b.pad_geom], m.site_pos[b.site], rtol=0, atol=0)
+        for j, other in enumerate(arm.braces):
+            touches = bool(m.geom_contype[b.pad_geom] & m.geom_conaffinity[other.surface_geom])
+            assert touches == (i == j)
+        assert m.geom_friction[b.surface_geom, 0] == case.braces[i].friction
+        assert m.geom_friction[b.pad_geom, 0] == 0.0  # so the surface's mu governs
 
 
-def test_only_the_elbow_pad_collides():
-    m = build_model(Scenario()).model
-    colliding = [m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]]
-    assert sorted(colliding) == ["elbow_pad", "table"]
+def test_friction_zero_is_frictionless_contact():
+    arm = build_model(paper_case().replace_brace(0, friction=0.0))
+    b = arm.braces[0]
+    assert arm.model.geom_condim[b.surface_geom] == 1 and arm.model.geom_condim[b.pad_geom] == 1
 
 
-@pytest.mark.parametrize("scene", ["scene.xml", "arm.xml"])
+@pytest.mark.parametrize("name", sorted(shipped_cases()))
+def test_braced_site_rests_on_its_surface(name):
+    """After 1 s braced, MuJoCo's contact distance between pad and surface equals C at the site
+    (the surface geom is offset by the pad radius), and the site sits below C = 0 by the soft
+    contact's static penetration r = R f / (k d) (MuJoCo's regularizer R, stiffness k and
+    impedance d of the contact row): near rest the residual normal acceleration a and speed v
+    add (|a| + b |v|)/(k d) ~ (1e-2 + 1e2 * 1e-5)/2.5e3 < 1e-5 m."""
+    case = load_case(name).replace(duration_s=1.0)
+    arm = build_model(case)
+    loop = ClosedLoop(arm, case)
+    for _ in range(case.steps):
+        loop.step()
+    m, d = arm.model, loop.data
+    mujoco.mj_forward(m, d)
+    for brace, ids in zip(case.braces, arm.braces, strict=True):
+        c = float(brace.surface.value(d.site_xpos[ids.site]))
+        (con,) = [d.contact[i] for i in range(d.ncon) if {d.contact[i].geom1, d.contact[i].geom2}
+                  == {ids.pad_geom, ids.surface_geom}]
+        assert c == pytest.approx(con.dist, abs=1e-12)
+        row = con.efc_address
+        k, _, imp = d.efc_KBIP[row, :3]
+        assert c == pytest.approx(-d.efc_R[row] * d.efc_force[row] / (k * imp), abs=1e-5)
+        assert -1e-3 < c < 0.0  # pressed in, by far less than the 5 mm pad
+
+
+def test_a_model_of_another_case_is_refused():
+    case = paper_case().replace(duration_s=0.01)
+    for other in (case.replace(load_kg=0.5), case.replace(timestep_s=0.0005), case.replace(braced=False),
+                  case.replace_brace(0, friction=0.2), case.replace(pad_radius_m=0.01),
+                  case.replace(reducer_friction_side="joint")):
+        with pytest.raises(ModelError, match="was not built for case"):
+            simulate(case, arm=build_model(other))
+
+
+def test_gains_targets_and_duration_share_one_model():
+    case = paper_case()
+    same = (case.replace(duration_s=2.0), case.replace_trajectory(kp_N_per_m=100.0, center_m=(0.0, 0.8, 0.5)),
+            case.replace_brace(0, force_N=10.0, target_m=(0.0, 0.5, 0.0), kp_N_per_m=10.0))
+    assert {model_key(c) for c in same} == {model_key(case)}
+    simulate(case.replace(duration_s=0.01), arm=build_model(same[0]))
+
+
+@pytest.mark.parametrize("scene", sorted(p.name for p in mjcf_dir().glob("*.xml")))
 def test_every_scene_steps_without_warnings(scene):
     m = mujoco.MjModel.from_xml_path(str(mjcf_dir() / scene))
     d = mujoco.MjData(m)
@@ -102,22 +216,74 @@ def test_every_scene_steps_without_warnings(scene):
     rng = np.random.default_rng(0)
     with captured_warnings() as messages:
         for _ in range(2000):
-            d.ctrl[:] = rng.uniform(-5.0, 5.0, m.nu)  # volts
+            d.ctrl[:] = rng.uniform(-5.0, 5.0, m.nu)  # [V]
             mujoco.mj_step(m, d)
     assert messages == [] and not d.warning.number.any()
     assert np.isfinite(d.qpos).all()
 
 
+@pytest.mark.parametrize("case", [*sorted(shipped_cases()), "user-arm"])
+def test_every_case_steps_without_warnings(case):
+    """One simulated second of each case's closed loop, braced and free."""
+    base = user_case() if case == "user-arm" else load_case(case).replace(duration_s=1.0)
+    for c in (base, base.replace(braced=False)):
+        loop = ClosedLoop(build_model(c), c)
+        with captured_warnings() as messages:
+            for _ in range(c.steps):
+                loop.step()
+        loop.check(messages)
+        assert messages == [] and np.isfinite(loop.data.qpos).all()
+
+
+def test_user_mjcf_gets_exactly_its_dcmotors():
+    """The file's five position servos are replaced by five dcmotors of Table 1, without the
+    servos' ctrlrange (from the file's <default>) or any force limit; the file's own option
+    (2 ms, Euler) gives way to the case's; its joint damping stays the user's."""
+    case = user_case()
+    arm = build_model(case)
+    m = arm.model
+    assert m.nu == 5
+    assert [m.actuator(i).name for i in range(m.nu)] == [f"motor_{j}" for j in USER_JOINTS]
+    assert (m.actuator_dyntype == mujoco.mjtDyn.mjDYN_DCMOTOR).all()
+    assert [m.joint(m.actuator_trnid[i, 0]).name for i in range(m.nu)] == list(USER_JOINTS)
+    assert not m.actuator_ctrllimited.any() and not m.actuator_forcelimited.any()
+    assert m.opt.timestep == case.timestep_s and m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    d = _forward(arm, np.zeros(5), np.ones(5))
+    np.testing.assert_allclose(d.qfrc_passive, -(USER_DAMPING_NMS + GEAR**2 * D_REDUCER_NMS), rtol=1e-13)
+
+
+def test_user_mjcf_floor_never_collides():
+    """The user's floor (z = -0.3 m, contype 1) is scenery: the free arm falls through it, and
+    the braced arm touches only its table."""
+    free = user_case(braced=False, duration_s=1.5)
+    arm = build_model(free)
+    m = arm.model
+    d = initial_data(free, arm)
+    floor = m.geom("floor").id
+    lowest = np.inf
+    for _ in range(free.steps):  # no voltage: the arm falls under gravity
+        mujoco.mj_step(m, d)
+        assert d.ncon == 0
+        lowest = min(lowest, d.site_xpos[arm.hand_site, 2])
+    assert lowest < m.geom_pos[floor, 2]
+    braced = user_case()
+    loop = ClosedLoop(build_model(braced), braced)
+    pad, table = loop.arm.braces[0].pad_geom, loop.arm.braces[0].surface_geom
+    for _ in range(braced.steps):
+        loop.step()
+        assert all({c.geom1, c.geom2} == {pad, table} for c in loop.data.contact[: loop.data.ncon])
+
+
 def test_missing_file_and_unknown_names():
-    with pytest.raises(ModelError, match="not found"):
-        load_spec("/nonexistent/scene.xml")
-    spec = load_spec()
-    spec.delete(spec.site("hand"))
-    with pytest.raises(ModelError, match=r"no site named 'hand'.*valid names: \['elbow'\]"):
-        from bracemj.model import apply_scenario
+    with pytest.raises(ModelError, match="MJCF file not found"):
+        load_spec(Path("/nonexistent/scene.xml"))
+    with pytest.raises(ModelError, match=r"no site or body named 'palm'"):
+        build_model(paper_case().replace(hand="palm"))
+    with pytest.raises(ModelError, match=r"joints: no joint named 'joint9'.*valid names: \['joint1'"):
+        build_model(paper_case().replace(joints=("joint1", "joint2", "joint3", "joint9")))
+    with pytest.raises(ModelError, match="the model has 4 dofs but the case actuates 3"):
+        build_model(dataclasses.replace(paper_case(), joints=("joint1", "joint2", "joint3"), q0_rad=None))
 
-        apply_scenario(spec, Scenario())
 
-
-def test_mjcf_dir_has_both_files():
-    assert (mjcf_dir() / "arm.xml").is_file() and (mjcf_dir() / "scene.xml").is_file()
+def test_mjcf_dir_has_the_shipped_files():
+    assert {"arm.xml", "scene.xml", "six_link.xml", "six_link_scene.xml"} <= {p.name for p in mjcf_dir().iterdir()}
