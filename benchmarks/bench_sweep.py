@@ -1,91 +1,163 @@
-"""Wall time of the full paper sweep against bare ``mujoco.batch`` stepping of the same work.
+"""Wall time of the batched engine (``bracemj.batch.run_batch``) against bare ``mujoco.batch``
+stepping of the same work.
 
-Both are measured in this process, on the same compiled models (one per load, built by
-``bracemj.model.build_model``), the same number of simulations and of steps, and the same
-batch layout (one persistent ``Batch`` per model layout, ``set_models`` within it, stepped
-with ``stage=mjSTAGE_VEL``). The bare loop applies zero voltage; the sweep adds the
-controller, the energy and the bookkeeping, the result cache and the CSV.
+Both are measured in this process, interleaved block by block, on the same compiled models
+(from one ``bracemj.batch.ModelCache``), the same initial postures, numbers of simulations and
+of steps, and the same batch layout (one persistent ``Batch`` per model layout, ``set_models``
+within it, stepped with ``stage=mjSTAGE_VEL``). The bare loop applies zero voltage; the engine
+adds the controller, the Jacobians, the energy and the summary bookkeeping. Model building
+and the initial-posture IK are done once, before either is timed, and reported on their own.
+
+Grids:
+
+- ``paper``: the paper's Sec. 4.3 sweep, 357 runs: loads 0:1.2:0.2 kg x circle centres
+  y = 0.8, 0.9, 1.0 m at z = 0.5 m x elbow targets y = 0.2:1.0:0.05 m;
+- ``six-link``: the shipped case ``six-link-two-braces`` (the six-link arm with elbow and wrist
+  braced on the table), 32 runs: elbow targets y = 0.55:0.7:0.05 m x wrist targets
+  y = 1.15:1.3:0.05 m x loads 0 and 0.5 kg.
 
 Run::
 
-    python benchmarks/bench_sweep.py                 # the paper grid, 357 runs x 30 s
-    python benchmarks/bench_sweep.py --duration 5    # shorter runs, same grid
+    python benchmarks/bench_sweep.py                          # both grids, 30 s runs
+    python benchmarks/bench_sweep.py --grid paper --duration 5
 
-The issue's target is a ratio of at most 1.5.
+The issue's target for the paper grid is a ratio of at most 1.4.
 """
 
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
 
 import mujoco
+import numpy as np
 from mujoco import batch as mjbatch
 
-from bracemj.batch import ModelCache, layout_key
-from bracemj.sweep import Grid, run_sweep
+from bracemj.batch import ModelCache, engine_key, layout_key, run_batch
+from bracemj.case import Case, load_case, paper_case
+from bracemj.formulation import initial_qpos
+
+#: The paper's sweep axes (Sec. 4.3): hand loads [kg], circle centres y [m], elbow targets y [m].
+PAPER_LOADS_KG = np.round(np.arange(0.0, 1.2 + 1e-9, 0.2), 10)
+PAPER_CENTERS_Y_M = (0.8, 0.9, 1.0)
+PAPER_CENTER_Z_M = 0.5
+PAPER_BRACES_Y_M = np.round(np.arange(0.2, 1.0 + 1e-9, 0.05), 10)
+
+#: The six-link grid's axes: elbow and wrist targets y [m] on the table, hand loads [kg].
+SIX_ELBOW_Y_M = (0.55, 0.6, 0.65, 0.7)
+SIX_WRIST_Y_M = (1.15, 1.2, 1.25, 1.3)
+SIX_LOADS_KG = (0.0, 0.5)
 
 
-def bare_stepping(arms: list, initial_q: list, steps: int, nthread: int) -> float:
-    """Seconds to step every simulation ``steps`` times with zero control, grouped as the engine groups them."""
-    groups: dict[tuple, list[int]] = {}
-    for i, arm in enumerate(arms):
-        groups.setdefault(layout_key(arm.model), []).append(i)
-    batches = []
-    for sims in groups.values():
-        b = mjbatch.Batch(arms[sims[0]].model, len(sims), nthread, persistent=True)
-        b.set_models([arms[i].model for i in sims])
-        b.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
-        b.bind("qpos")[:] = [initial_q[i] for i in sims]
-        b.forward(stage=int(mujoco.mjtStage.mjSTAGE_VEL))
-        batches.append(b)
-    stage = int(mujoco.mjtStage.mjSTAGE_VEL)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        for b in batches:
-            b.step(stage=stage)
-    return time.perf_counter() - t0
+def paper_grid(duration_s: float) -> list[Case]:
+    """The paper's 357-run grid (load x centre x elbow target)."""
+    base = paper_case().replace(duration_s=duration_s)
+    return [base.replace(load_kg=float(load)).replace_trajectory(center_m=(0.0, yc, PAPER_CENTER_Z_M))
+            .replace_brace(0, target_m=(0.0, float(y), 0.0))
+            for load in PAPER_LOADS_KG for yc in PAPER_CENTERS_Y_M for y in PAPER_BRACES_Y_M]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--duration", type=float, default=Grid().duration_s, help="seconds per run (default 30)")
-    parser.add_argument("--nthread", type=int, default=0, help="MuJoCo batch threads (0: all CPUs)")
-    args = parser.parse_args()
-    base = Grid().base.replace(duration_s=args.duration)
-    grid = Grid(duration_s=args.duration, base=base)
-    scenarios = grid.scenarios()
+def six_link_grid(duration_s: float) -> list[Case]:
+    """The shipped case ``six-link-two-braces`` (elbow and wrist braced on the table):
+    elbow target x wrist target x load."""
+    base = load_case("six-link-two-braces").replace(duration_s=duration_s)
+    return [base.replace(load_kg=load).replace_brace(0, target_m=(0.0, ye, 0.0))
+            .replace_brace(1, target_m=(0.0, yw, 0.0))
+            for load in SIX_LOADS_KG for ye in SIX_ELBOW_Y_M for yw in SIX_WRIST_Y_M]
+
+
+GRIDS = {"paper": paper_grid, "six-link": six_link_grid}
+_STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
+
+
+class BareStepping:
+    """Every case's model stepped from its initial posture with zero control, grouped by
+    layout as the engine groups them; :meth:`step` times itself."""
+
+    def __init__(self, cases: list[Case], models: ModelCache, nthread: int) -> None:
+        arms = [models.arm(c) for c in cases]
+        groups: dict[tuple, list[int]] = {}
+        for i, arm in enumerate(arms):
+            groups.setdefault(layout_key(arm.model), []).append(i)
+        self.batches = []
+        for sims in groups.values():
+            b = mjbatch.Batch(arms[sims[0]].model, len(sims), nthread, persistent=True)
+            b.set_models([arms[i].model for i in sims])
+            b.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
+            b.bind("qpos")[:] = [initial_qpos(cases[i], arms[i]) for i in sims]
+            b.forward(stage=_STAGE_VEL)
+            self.batches.append(b)
+        self.seconds = 0.0
+        self._step = mjbatch.Batch.step   # unaffected by the engine's timing patch below
+
+    def step(self, count: int) -> None:
+        """Advance every simulation ``count`` steps."""
+        t0 = time.perf_counter()
+        for _ in range(count):
+            for b in self.batches:
+                self._step(b, stage=_STAGE_VEL)
+        self.seconds += time.perf_counter() - t0
+
+
+def measure(name: str, cases: list[Case], nthread: int) -> float:
+    """Print the timings of one grid and return the ratio engine / bare.
+
+    The bare stepping runs interleaved with the engine, the same number of steps after each of
+    the engine's blocks (from its progress callback), so that both see the same load of a
+    shared machine; its time is taken out of the engine's.
+    """
     models = ModelCache()
-    arms = [models.arm(s) for s in scenarios]
-    steps = scenarios[0].steps
-    q0 = [s.initial_q() for s in scenarios]
-
-    bare_before = bare_stepping(arms, q0, steps, args.nthread)
+    t0 = time.perf_counter()
+    for c in cases:
+        initial_qpos(c, models.arm(c))
+    setup_s = time.perf_counter() - t0
+    steps, n = cases[0].steps, len(cases)
+    if len({engine_key(c) for c in cases}) != 1:
+        raise SystemExit(f"grid {name}: the interleaving needs one engine")
+    bare = BareStepping(cases, models, nthread)
     in_step = [0.0]
     step = mjbatch.Batch.step
 
     def timed_step(self, *a, **k):
         t = time.perf_counter()
-        step(self, *a, **k)
-        in_step[0] += time.perf_counter() - t
+        try:
+            step(self, *a, **k)
+        finally:
+            in_step[0] += time.perf_counter() - t
 
-    mjbatch.Batch.step = timed_step  # to split the sweep's time into physics and the rest
+    def interleave(done_runs: float) -> None:
+        bare.step(round(done_runs * steps / n))
+
+    mjbatch.Batch.step = timed_step  # to split the engine's time into physics and the rest
     try:
-        with tempfile.TemporaryDirectory() as cache:
-            t0 = time.perf_counter()
-            run = run_sweep(scenarios, cache_dir=cache, models=models, progress=False)
-            sweep_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        summaries = run_batch(cases, nthread=nthread, models=models, progress=interleave)
+        engine_s = time.perf_counter() - t0 - bare.seconds
     finally:
         mjbatch.Batch.step = step
-    bare_after = bare_stepping(arms, q0, steps, args.nthread)
-    bare_s = 0.5 * (bare_before + bare_after)
-    print(f"{len(scenarios)} simulations x {steps} steps ({run.computed} computed)")
-    print(f"bare mujoco.batch stepping: {bare_before:.2f} s before, {bare_after:.2f} s after, mean {bare_s:.2f} s")
-    rest = sweep_s - in_step[0]
-    print(f"full sweep (controller, energy, result cache): {sweep_s:.2f} s, of which inside Batch.step "
-          f"{in_step[0]:.2f} s and the rest {rest:.2f} s ({rest / steps * 1e6:.0f} us/step)")
-    print(f"ratio sweep / bare: {sweep_s / bare_s:.3f} (target <= 1.5)")
+    rest = engine_s - in_step[0]
+    status = {s: sum(x.status == s for x in summaries) for s in sorted({x.status for x in summaries})}
+    print(f"[{name}] {n} simulations x {steps} steps, {len(models)} models; status {status}")
+    print(f"  models + initial postures (once, before the timing): {setup_s:.2f} s")
+    print(f"  bare mujoco.batch stepping (zero control, interleaved): {bare.seconds:.2f} s")
+    print(f"  run_batch: {engine_s:.2f} s, of which inside Batch.step {in_step[0]:.2f} s and the rest "
+          f"{rest:.2f} s ({rest / steps * 1e6:.0f} us/step)")
+    ratio = engine_s / bare.seconds
+    print(f"  ratio run_batch / bare: {ratio:.3f} (its own Batch.step time / bare: {in_step[0] / bare.seconds:.3f}; "
+          f"run_batch / its own Batch.step time: {engine_s / in_step[0]:.3f})")
+    return ratio
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     allow_abbrev=False)
+    parser.add_argument("--duration", type=float, default=30.0, help="seconds per run (default 30)")
+    parser.add_argument("--nthread", type=int, default=0, help="MuJoCo batch threads (0: all CPUs)")
+    parser.add_argument("--grid", choices=[*GRIDS, "all"], default="all", help="which grid (default all)")
+    args = parser.parse_args()
+    for name, grid in GRIDS.items():
+        if args.grid in (name, "all"):
+            measure(name, grid(args.duration), args.nthread)
 
 
 if __name__ == "__main__":

@@ -1,176 +1,124 @@
 """The batched engine: many closed loops stepped together on ``mujoco.batch``.
 
-Every simulation runs the paper's controller exactly as :func:`bracemj.simulate.simulate`
-does, through the same :func:`bracemj.controller.control_law`, but the controller is evaluated
-once per step over all simulations as numpy arrays of shape (n,), and MuJoCo steps them all in
-one call on its thread pool.
+Every run executes the controller of :func:`bracemj.simulate.simulate`
+(:func:`bracemj.formulation.make_controller`, evaluated once per step over all runs of an
+engine as arrays with a leading run axis), and MuJoCo steps them all in one call on its
+thread pool. The step mirrors :class:`bracemj.loop.ClosedLoop`: a persistent ``Batch`` is
+advanced with ``step(stage=mjSTAGE_VEL)``, which leaves the position- and velocity-dependent
+quantities current at the new state, as ``mj_step1`` does. From the bound fields the engine
+builds the controller's :class:`~bracemj.controller.State`:
 
-The step mirrors :class:`bracemj.loop.ClosedLoop`: a persistent ``Batch`` is advanced with
-``step(stage=mjSTAGE_VEL)``, which leaves the position- and velocity-dependent quantities
-current at the new state, as ``mj_step1`` does. From the bound fields the engine forms, per
-simulation,
+- M^-1 applied to rows by MuJoCo's own factorization ``qLD`` (:func:`bracemj.mjcompat.mass_ld_solver`);
+- h + g + D qdot = ``qfrc_bias`` - ``qfrc_passive``;
+- each site's translational Jacobian and J̇ q̇ from ``cdof``, ``cdof_dot``, ``subtree_com`` and
+  ``site_xpos`` (:func:`site_jacobians`, the formulas of MuJoCo's ``mj_jac`` and ``mj_jacDot``
+  for any tree of hinge and slide joints; ``tests/test_batch.py`` proves them against
+  ``mj_jacSite`` and ``mj_jacDot`` on planar and 3-D arms).
 
-- B = J_c M^-1 by solving with MuJoCo's own factorization ``qLD`` (no inverse is formed,
-  :func:`bracemj.mjcompat.mass_ld_solver`),
-- h + g + D qdot = ``qfrc_bias`` - ``qfrc_passive``,
-- the elbow and hand Jacobians and the elbow's Jdot from ``xanchor``, ``site_xpos`` and
-  ``qvel`` (:func:`planar_jacobians`; the arm is a planar chain of hinges on the world x axis,
-  checked when the engine is built, and the formulas are proven against ``mj_jacSite`` and
-  ``mj_jacDot`` in ``tests/test_batch.py``).
+Energy, tracking error, normal forces, drift and rank are reduced on the fly, a block of steps
+at a time, by the same :class:`bracemj.summary.RunningSummary` as the single run, so a batch
+summary is the single run's :class:`~bracemj.summary.RunSummary` (without the Eq. 1 residual
+and the wall time). A run that diverges (MuJoCo raised, warned, or the state became
+non-finite) or loses force controllability (rank(B) < p) is marked diverged and stops; the
+others go on unaffected.
 
-Energy (:func:`bracemj.energy.step_energy`), tracking error, normal force and contact
-bookkeeping are reduced on the fly, a block of steps at a time, into the same summary keys as
-the single run (without the Eq. 1 residual, which the batch does not compute).
-
-Loads differ between runs and change the model: runs are grouped by model layout (a hand load
-adds a body), and within a group each simulation runs on its own compiled model
-(``Batch.set_models``), built by :func:`bracemj.model.build_model` exactly as for a single run.
+Cases that differ in load, gravity, motors or friction have different models: an engine groups
+its runs by model layout (a hand load adds a body) into one ``Batch`` each, and within a group
+each run steps on its own compiled model (``Batch.set_models``), built once per
+:func:`cache_key` by :func:`bracemj.model.build_model` exactly as for a single run.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
 import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
 from bracemj import mjcompat
-from bracemj.controller import ControlParams, control_law, products_from_arrays, torque
-from bracemj.errors import ModelError, ScenarioError
+from bracemj.case import Case, resolve_mjcf
+from bracemj.controller import State
+from bracemj.errors import CaseError, ModelError
+from bracemj.formulation import brace_site_ids, initial_qpos, make_controller
 from bracemj.model import Arm, build_model
-from bracemj.scenario import Scenario
 from bracemj.simulate import CHECK_EVERY_STEPS
-from bracemj.summary import RunningSummary, motor_constants
-from bracemj.trajectory import Circle
+from bracemj.summary import RunningSummary, RunSummary, motor_constants
 
-#: The scenario fields :func:`bracemj.model.apply_scenario` reads: scenarios equal on these
-#: build the same model (``tests/test_batch.py`` proves that every other field leaves the
-#: model XML unchanged), so each model is compiled once per sweep.
-MODEL_FIELDS: tuple[str, ...] = ("braced", "load_kg", "table_friction", "reducer_friction_side", "timestep_s")
-
-#: Steps per block of on-the-fly reduction (memory ~ 5 x block x n x nu doubles, small enough
-#: to stay in cache for a few hundred runs); also the granularity of progress reports and of
-#: cancellation.
+#: Steps per block of on-the-fly reduction (the block's records, some 4 x block x n x nv
+#: doubles plus the sensors, stay in cache for a few hundred runs); also the granularity of
+#: progress reports and of cancellation.
 BLOCK_STEPS = 100
+
+#: The ``diverged_cause`` of a run whose B lost rank (the single run raises ControllabilityLost).
+RANK_LOST_CAUSE = "rank(B) < p"
 
 #: A progress callback: receives the run-equivalents done since its last call.
 ProgressFn = Callable[[float], None]
 
-_YZ = slice(1, 3)
 _STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
-_HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
-_X_AXIS = np.array([1.0, 0.0, 0.0])
+_STAGE_NONE = int(mujoco.mjtStage.mjSTAGE_NONE)
+#: Joint types whose cdof_dot MuJoCo stores ready for mj_jacDot (ball and free joints'
+#: quaternion dofs get theirs from cvel inside mj_jacDot).
+_PLAIN_DOF = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
 
-def model_key(scenario: Scenario, scene: Path | None = None) -> tuple:
-    """What decides the compiled model of a scenario: :data:`MODEL_FIELDS` and the scene file."""
-    return (str(scene), *(getattr(scenario, f) for f in MODEL_FIELDS))
+# --- models ----------------------------------------------------------------------------------
+
+
+@functools.cache
+def _mjcf_path(mjcf: str, base_dir: Path | None) -> str:
+    """``Case.mjcf_path()`` once per spelling (it searches the file system: ~0.4 ms a call)."""
+    return str(resolve_mjcf(mjcf, base=base_dir))
+
+
+def cache_key(case: Case) -> tuple:
+    """What :func:`bracemj.model.build_spec` reads of a case, so equal keys build equal models.
+
+    The inputs of ``build_spec``: the resolved MJCF path, the bodies removed, joints, hand and
+    brace sites, braced flag, load, time step, gravity, each joint's motor, the reducer side,
+    the pad radius and, for a braced case, each brace's surface and friction. Gains,
+    set-points, forces, the trajectory, the initial posture and the duration do not enter the
+    model. ``tests/test_batch.py`` checks, field by field, that the key changes exactly when
+    :func:`bracemj.model.model_key` does. It costs microseconds where ``model_key`` compiles
+    the model (about 15 ms per case); it assumes the MJCF files do not change while a cache lives.
+    """
+    surfaces = tuple((b.surface, b.friction) for b in case.braces) if case.braced else ()
+    return (_mjcf_path(case.mjcf, case.base_dir), case.remove_bodies, case.joints, case.hand,
+            tuple(b.site for b in case.braces),
+            case.braced, case.load_kg, case.timestep_s, case.gravity_m_per_s2,
+            tuple(case.motor(i) for i in range(len(case.joints))), case.reducer_friction_side, case.pad_radius_m,
+            surfaces)
 
 
 class ModelCache:
-    """Compiled arms by :func:`model_key`, built once each with :func:`bracemj.model.build_model`."""
+    """Compiled arms by :func:`cache_key`, each built once with :func:`bracemj.model.build_model`."""
 
-    def __init__(self, scene: Path | None = None) -> None:
-        self.scene = scene
+    def __init__(self) -> None:
         self._arms: dict[tuple, Arm] = {}
 
-    def arm(self, scenario: Scenario) -> Arm:
-        """The compiled arm of ``scenario`` (built on first use)."""
-        key = model_key(scenario, self.scene)
+    def arm(self, case: Case) -> Arm:
+        """The compiled arm of ``case`` (built on first use)."""
+        key = cache_key(case)
         if key not in self._arms:
-            self._arms[key] = build_model(scenario, scene=self.scene)
+            self._arms[key] = build_model(case)
         return self._arms[key]
 
-
-def ancestor_dofs(model: mujoco.MjModel, body: int) -> np.ndarray:
-    """Mask (nv,) of the dofs that move ``body`` (its joints and those of its ancestors)."""
-    chain = set()
-    b = body
-    while b > 0:
-        chain.add(b)
-        b = int(model.body_parentid[b])
-    return np.array([int(model.jnt_bodyid[model.dof_jntid[i]]) in chain for i in range(model.nv)])
+    def __len__(self) -> int:
+        return len(self._arms)
 
 
-def planar_jacobians(
-    *,
-    anchors_m: np.ndarray,
-    point_m: np.ndarray,
-    qvel_rad_per_s: np.ndarray,
-    moves: np.ndarray,
-    out: tuple[np.ndarray, np.ndarray | None] | None = None,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """Translational Jacobian J and its time derivative of a point on a planar chain of hinges.
-
-    Every joint axis is the world x axis, joints are in chain order, and ``moves`` marks the
-    joints between the base and the point. With r_j the anchor of joint j, r_{m} = p the
-    point (m = number of moving joints), and omega_k = sum_{i <= k} qdot_i the absolute rate of
-    link k:
-
-    .. math::
-        J_j = \\hat x \\times (p - r_j),\\qquad
-        \\dot J_j = \\hat x \\times (\\dot p - \\dot r_j)
-                  = -\\sum_{k \\ge j} \\omega_k\\,(r_{k+1} - r_k),
-
-    so that :math:`\\dot J \\dot q = -\\sum_k \\omega_k^2 (r_{k+1} - r_k)`, the centripetal
-    acceleration of the point.
-
-    Args:
-        anchors_m: Joint anchors (``xanchor``), (n, nv, 3) [m].
-        point_m: The point (``site_xpos`` row), (n, 3) [m].
-        qvel_rad_per_s: Joint velocities, (n, nv) [rad/s].
-        moves: (nv,) bool, the joints that move the point (a prefix of the chain).
-        out: Arrays (n, 3, nv) to fill, zero outside the rows y, z and the moving joints (they
-            are left untouched there); the second may be None to skip Jdot. Default: new ones.
-
-    Returns:
-        (J, Jdot) [m/rad, m/(rad s)], each (n, 3, nv) with zero x rows and zero columns for the
-        joints that do not move the point; Jdot is None if ``out`` asked to skip it.
-    """
-    n, nv = qvel_rad_per_s.shape
-    m = int(np.count_nonzero(moves))
-    jac, jacdot = (np.zeros((n, 3, nv)), np.zeros((n, 3, nv))) if out is None else out
-    dy = point_m[:, 1:2] - anchors_m[:, :m, 1]                 # p - r_j, y and z, (n, m)
-    dz = point_m[:, 2:3] - anchors_m[:, :m, 2]
-    np.negative(dz, out=jac[:, 1, :m])                          # x × (0, dy, dz) = (0, -dz, dy)
-    jac[:, 2, :m] = dy
-    if jacdot is not None:
-        # Loops over the m <= nv joints: cheaper than cumsum on such short axes, same order of sums.
-        omega = qvel_rad_per_s[:, :m].copy()
-        for k in range(1, m):
-            omega[:, k] += omega[:, k - 1]
-        for d, row in ((dy, 1), (dz, 2)):
-            t = d.copy()
-            t[:, :-1] -= d[:, 1:]                               # r_{k+1} - r_k = d_k - d_{k+1}
-            t *= omega
-            for k in range(m - 2, -1, -1):                      # sum over k >= j
-                t[:, k] += t[:, k + 1]
-            np.negative(t, out=jacdot[:, row, :m])
-    return jac, jacdot
-
-
-def _check_planar_x_chain(model: mujoco.MjModel, data: mujoco.MjData) -> None:
-    """Raise :class:`ModelError` unless every joint is a hinge on the world x axis, in chain order."""
-    if not (model.jnt_type == _HINGE).all():
-        raise ModelError("the batched engine needs a chain of hinge joints; the model has other joint types")
-    if not np.allclose(data.xaxis, _X_AXIS, rtol=0.0, atol=1e-12):
-        raise ModelError(f"the batched engine needs every joint axis on the world x axis; got {data.xaxis.tolist()}")
-    if not (np.diff(model.jnt_bodyid) > 0).all() or model.nv != model.njnt:
-        raise ModelError("the batched engine needs one hinge per body along a single chain")
-
-
-@dataclasses.dataclass
-class _Group:
-    """One ``mujoco.batch.Batch``: the simulations whose models share a layout."""
-
-    sims: np.ndarray          # indices into the engine's simulations
-    index: slice | np.ndarray  # the same as a slice when contiguous (cheaper to copy through)
-    batch: mjbatch.Batch
-    fields: dict[str, np.ndarray]
+def engine_key(case: Case) -> tuple:
+    """Cases with equal keys can share one :class:`BatchEngine`: the same arm file, joints,
+    sites and surfaces (so one controller's tasks serve all), braced flag, time step and
+    number of steps, control law and task list. Loads, motors, gains, forces, targets and
+    trajectories may differ."""
+    braces = tuple((b.site, b.surface, b.stick_speed_m_per_s) for b in case.braces)
+    return (_mjcf_path(case.mjcf, case.base_dir), case.remove_bodies, case.joints, case.hand, braces, case.braced,
+            case.timestep_s, case.steps, case.controller, case.posture.active)
 
 
 def layout_key(model: mujoco.MjModel) -> tuple:
@@ -179,248 +127,372 @@ def layout_key(model: mujoco.MjModel) -> tuple:
                  if name.startswith("n") and isinstance(getattr(model, name), int))
 
 
-_BOUND = ("qLD", "qLDiagInv", "qfrc_bias", "qfrc_passive", "xanchor", "site_xpos", "sensordata")
-#: The bound fields copied into the engine's arrays before each controller evaluation.
-_GATHERED = ("qLD", "qLDiagInv", "xanchor", "site_xpos", "qvel")
+# --- site Jacobians from the bound com-based quantities --------------------------------------
 
 
-def _stack(values: Sequence[Any]) -> Any:
-    """One value if all are equal (a scalar for the controller), else an (n,) array."""
-    first = values[0]
-    if all(v == first for v in values):
-        return first
-    return np.asarray(values, dtype=float)
+def tree_roots(model: mujoco.MjModel, sites: Sequence[int]) -> np.ndarray:
+    """The root body of each site's tree, whose ``subtree_com`` MuJoCo's ``cdof`` of that tree
+    are taken about, (S,)."""
+    return np.array([model.body_rootid[model.site_bodyid[s]] for s in sites], dtype=int)
 
 
-def _require_uniform(scenarios: Sequence[Scenario], name: str) -> None:
-    values = {getattr(s, name) for s in scenarios}
-    if len(values) != 1:
-        raise ScenarioError(
-            f"one BatchEngine runs scenarios with a single {name}; got {sorted(values)} (run_batch splits them)"
-        )
+def dof_chains(model: mujoco.MjModel, sites: Sequence[int]) -> np.ndarray:
+    """Which dofs move each site: 1.0 where dof i is in site s's chain, else 0.0, (S, nv).
+
+    The chain is walked as ``mj_jac`` walks it: from the site's body, or its nearest ancestor
+    with dofs, along ``dof_parentid``.
+
+    Raises:
+        ModelError: The model has ball or free joints (their quaternion dofs' J̇ is not in
+            ``cdof_dot``; the batched engine takes hinge and slide joints only).
+    """
+    other = sorted({mujoco.mjtJoint(int(t)).name[6:].lower() for t in model.jnt_type if int(t) not in _PLAIN_DOF})
+    if other:
+        raise ModelError(f"the batched engine takes hinge and slide joints only; the model has {', '.join(other)} "
+                         "joints (their J̇ is not in cdof_dot)")
+    chain = np.zeros((len(sites), model.nv))
+    for s, site in enumerate(sites):
+        body = int(model.site_bodyid[site])
+        while body and not model.body_dofnum[body]:
+            body = int(model.body_parentid[body])
+        dof = int(model.body_dofadr[body] + model.body_dofnum[body]) - 1 if body else -1
+        while dof >= 0:
+            chain[s, dof] = 1.0
+            dof = int(model.dof_parentid[dof])
+    return chain
+
+
+def site_jacobians(chain: np.ndarray, *, cdof: np.ndarray, cdof_dot: np.ndarray, tree_com: np.ndarray,
+                   site_pos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translational Jacobians and J̇ q̇ of sites, over a leading axis of runs.
+
+    MuJoCo's motion axes ``cdof`` = (w_i, v_i) of dof i are expressed at the centre of mass c
+    of the site's tree (``subtree_com`` of its root body, :func:`tree_roots`). With o = p - c
+    the site's offset and the sums over the dofs i of the site's chain (``mj_jac``, ``mj_jacDot``):
+
+    .. math::
+        J_i = v_i + w_i \\times o,\\qquad
+        \\dot J \\dot q = \\sum_i \\dot q_i(\\dot v_i + \\dot w_i \\times o + w_i \\times \\dot p)
+                      = \\dot V + \\dot W \\times o + W \\times \\dot p,
+
+    where (W, V) = Σ q̇_i (w_i, v_i) is the body's ``cvel``, (Ẇ, V̇) = Σ q̇_i ``cdof_dot``_i,
+    and ṗ = V + W × o = J q̇ the site's velocity.
+
+    Args:
+        chain: From :func:`dof_chains`, (S, nv).
+        cdof: (n, nv, 6) [rad/rad; m/rad] (angular, then linear).
+        cdof_dot: (n, nv, 6), their time derivatives [1/s; m/s].
+        tree_com: c of each site's tree, ``subtree_com[:, tree_roots(...)]``, (n, S, 3) [m].
+        site_pos: The sites' positions p, ``site_xpos[:, sites]``, (n, S, 3) [m].
+        qvel: (n, nv) [rad/s or m/s].
+
+    Returns:
+        (J (n, S, 3, nv) [m/rad], J̇ q̇ (n, S, 3) [m/s^2]).
+    """
+    # Components first and runs last, so that every operation runs over the long run axis.
+    offset = _runs_last(site_pos - tree_com, (2, 1, 0))                             # (3, S, n)
+    axes, axes_dot = _runs_last(cdof, (2, 1, 0)), _runs_last(cdof_dot, (2, 1, 0))     # (6, nv, n)
+    mask = chain[:, :, None]                                                        # (S, nv, 1)
+    jac = (axes[3:, None] + _cross(axes[:3, None], offset[:, :, None])) * mask       # (3, S, nv, n)
+    along = mask * _runs_last(qvel, (1, 0))                                         # (S, nv, n)
+    vel = np.einsum("cin,sin->csn", axes, along)                                    # (W, V), (6, S, n)
+    acc = np.einsum("cin,sin->csn", axes_dot, along)                                # (W', V')
+    pdot = vel[3:] + _cross(vel[:3], offset)
+    jdot_qvel = acc[3:] + _cross(acc[:3], offset) + _cross(vel[:3], pdot)
+    return _runs_last(jac, (3, 1, 0, 2)), _runs_last(jdot_qvel, (2, 1, 0))
+
+
+def _runs_last(x: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """``x`` with its axes permuted, as a contiguous array."""
+    return np.ascontiguousarray(x.transpose(axes))
+
+
+#: Component orders of a x b = a[_NEXT] b[_PREV] - a[_PREV] b[_NEXT] (as ``mju_cross``).
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the first axis (components), broadcast over the others."""
+    return a[_NEXT] * b[_PREV] - a[_PREV] * b[_NEXT]
+
+
+def tangential_drift(pos_m: np.ndarray, *, target_m: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Distance of brace sites from their targets along the surface, (..., p) [m]: the offset
+    with its component along the target's normal removed (as :func:`bracemj.simulate.simulate`)."""
+    off = pos_m - target_m
+    tang = off - np.sum(off * normal, axis=-1, keepdims=True) * normal
+    return np.linalg.norm(tang, axis=-1)
+
+
+def solve_mass_rows(solve: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray], qld: np.ndarray,
+                    qld_diag_inv: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """M^-1 applied to k rows per run, by MuJoCo's factorization (no inverse formed).
+
+    Args:
+        solve: :func:`bracemj.mjcompat.mass_ld_solver` of the runs' model layout.
+        qld: Bound ``qLD``, (n, nM).
+        qld_diag_inv: Bound ``qLDiagInv``, (n, nv).
+        rows: (n, k, nv) right-hand sides.
+
+    Returns:
+        x with M x_j = rows_j for each run and row, (n, k, nv).
+    """
+    n, k, nv = rows.shape
+    if k > 1:
+        qld, qld_diag_inv = np.repeat(qld, k, axis=0), np.repeat(qld_diag_inv, k, axis=0)
+    return solve(qld, qld_diag_inv, rows.reshape(n * k, nv)).reshape(n, k, nv)
+
+
+# --- the engine ------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Group:
+    """One ``mujoco.batch.Batch``: the runs whose models share a layout."""
+
+    sims: np.ndarray            # indices into the engine's runs
+    index: slice | np.ndarray   # the same, as a slice when contiguous (cheaper to copy through)
+    batch: mjbatch.Batch
+    fields: dict[str, np.ndarray]
+    sites: np.ndarray                # the engine's sites (hand, then braces) in this layout
+    roots: np.ndarray                # tree_roots of those sites
+    live: np.ndarray | None = None   # local ids still stepping (None: all)
+
+
+#: The fields each Batch binds.
+_BOUND = ("qpos", "qvel", "qLD", "qLDiagInv", "qfrc_bias", "qfrc_passive", "cdof", "cdof_dot", "site_xpos",
+          "subtree_com", "sensordata", "act", "ctrl")
+#: What the controller's state is built from besides qvel: bound fields and, taken per layout
+#: (a hand load's body may shift body ids), "site_pos" (``site_xpos`` of the engine's sites),
+#: "tree_com" (``subtree_com`` of their trees' roots) and "bias" (``qfrc_bias - qfrc_passive``).
+_STATE_FIELDS = ("qpos", "qLD", "qLDiagInv", "cdof", "cdof_dot", "bias", "site_pos", "tree_com")
 
 
 class BatchEngine:
-    """Scenarios that share ``braced``, ``controller_friction``, ``timestep_s`` and the
-    number of steps, stepped together.
+    """Cases with one :func:`engine_key`, stepped together.
 
     Attributes:
-        scenarios: The runs, in order.
-        arms: Each run's compiled arm.
-        nthread: Threads of MuJoCo's batch pool (0: all CPUs).
+        cases: The runs, in order.
+        arms: Each run's compiled arm (from the model cache).
+        n: Number of runs.
+        p: Braces under force control.
     """
 
-    def __init__(self, scenarios: Sequence[Scenario], *, models: ModelCache, nthread: int = 0) -> None:
-        self.scenarios = list(scenarios)
-        for name in ("braced", "controller_friction", "timestep_s", "steps"):
-            _require_uniform(self.scenarios, name)
-        self.arms = [models.arm(s) for s in self.scenarios]
-        self.nthread = nthread
-        s0, arm0 = self.scenarios[0], self.arms[0]
-        self.n = len(self.scenarios)
-        self.steps = s0.steps
-        self.h = s0.timestep_s
-        m0 = arm0.model
-        probe = mujoco.MjData(m0)
-        probe.qpos[:] = s0.initial_q()
-        mujoco.mj_forward(m0, probe)
-        _check_planar_x_chain(m0, probe)
-        self.nv = m0.nv
-        self._solve = mjcompat.mass_ld_solver(m0)
-        self._elbow, self._hand = arm0.elbow_site, arm0.hand_site
-        self._moves_elbow = ancestor_dofs(m0, int(m0.site_bodyid[self._elbow]))
-        self._moves_hand = ancestor_dofs(m0, int(m0.site_bodyid[self._hand]))
-        contact = arm0.sensor_slices["elbow_contact"]
-        self._found, self._fn = contact.start, contact.start + 1
-        self.params = ControlParams(
-            braced=s0.braced,
-            force_N=_stack([s.force_N for s in self.scenarios]),
-            brace_y_m=_stack([s.brace_y_m for s in self.scenarios]),
-            kp_hand_N_per_m=_stack([s.kp_hand_N_per_m for s in self.scenarios]),
-            kd_hand_Ns_per_m=_stack([s.kd_hand_Ns_per_m for s in self.scenarios]),
-            kp_elbow_N_per_m=_stack([s.kp_elbow_N_per_m for s in self.scenarios]),
-            kd_elbow_Ns_per_m=_stack([s.kd_elbow_Ns_per_m for s in self.scenarios]),
-            friction_K=s0.controller_friction,
-        )
-        self.circle = Circle(
-            center_m=(_stack([s.center_m[0] for s in self.scenarios]), _stack([s.center_m[1] for s in self.scenarios])),
-            radius_m=_stack([s.radius_m for s in self.scenarios]),
-            period_s=_stack([s.period_s for s in self.scenarios]),
-        )
+    def __init__(self, cases: Sequence[Case], *, models: ModelCache, nthread: int = 0) -> None:
+        self.cases = list(cases)
+        keys = {engine_key(c) for c in self.cases}
+        if len(keys) != 1:
+            raise CaseError(f"one BatchEngine runs cases with one engine_key; got {len(keys)} (run_batch splits them)")
+        self.arms = [models.arm(c) for c in self.cases]
+        case0, arm0 = self.cases[0], self.arms[0]
+        model = arm0.model
+        self.n, self.nv, self.p = len(self.cases), model.nv, len(case0.active_braces)
+        self.steps, self.h = case0.steps, case0.timestep_s
+        self.chain = dof_chains(model, brace_site_ids(case0, arm0))
+        self._solve = mjcompat.mass_ld_solver(model)
         self._motor = motor_constants(self.arms)
-        self._kv = np.stack([a.voltage_gain_V_per_Nm for a in self.arms])
-        self._groups = self._make_groups()
+        self._found = np.array([b.contact.start for b in arm0.braces], dtype=int)   # then the normal force
+        shape = (self.n, self.p, 3)
+        self._targets = np.asarray([[b.target_m for b in c.active_braces] for c in self.cases]).reshape(shape)
+        self._normals = np.asarray([[b.surface.normal_at(np.asarray(b.target_m)) for b in c.active_braces]
+                                    for c in self.cases]).reshape(shape)
+        self._live: np.ndarray | None = None   # runs still stepping (None: all)
+        self._controller = make_controller(self.cases, self.arms)
+        self._groups = self._make_groups(nthread)
+        self._buf: dict[str, np.ndarray] = {}
 
-    def _make_groups(self) -> list[_Group]:
+    def _make_groups(self, nthread: int) -> list[_Group]:
         by_layout: dict[tuple, list[int]] = {}
         for i, arm in enumerate(self.arms):
             by_layout.setdefault(layout_key(arm.model), []).append(i)
         groups = []
         for sims in by_layout.values():
-            models = [self.arms[i].model for i in sims]
-            b = mjbatch.Batch(models[0], len(sims), self.nthread, persistent=True)
-            b.set_models(models)
-            b.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
-            b.bind("qpos")[:] = [self.scenarios[i].initial_q() for i in sims]
+            b = mjbatch.Batch(self.arms[sims[0]].model, len(sims), nthread, persistent=True)
+            b.set_models([self.arms[i].model for i in sims])
+            b.reset(stage=_STAGE_NONE)
+            b.bind("qpos")[:] = [initial_qpos(self.cases[i], self.arms[i]) for i in sims]
             b.forward(stage=_STAGE_VEL)
-            fields = {name: b.bind(name) for name in (*_BOUND, "qvel", "act", "ctrl")}
+            fields = {name: b.bind(name) for name in _BOUND}
             sims = np.asarray(sims)
             contiguous = bool((np.diff(sims) == 1).all())
             index = slice(int(sims[0]), int(sims[-1]) + 1) if contiguous else sims
-            groups.append(_Group(sims=sims, index=index, batch=b, fields=fields))
+            sites = np.array(brace_site_ids(self.cases[sims[0]], self.arms[sims[0]]))
+            roots = tree_roots(self.arms[sims[0]].model, sites)
+            groups.append(_Group(sims=sims, index=index, batch=b, fields=fields, sites=sites, roots=roots))
         return groups
 
-    def _gather(self, name: str, out: np.ndarray) -> np.ndarray:
+    @staticmethod
+    def _bound(g: _Group, name: str) -> np.ndarray:
+        f = g.fields
+        if name == "site_pos":
+            return f["site_xpos"][:, g.sites]
+        if name == "tree_com":
+            return f["subtree_com"][:, g.roots]
+        if name == "bias":
+            return f["qfrc_bias"] - f["qfrc_passive"]
+        return f[name]
+
+    def _field(self, name: str, out: np.ndarray | None = None) -> np.ndarray:
+        """Field ``name`` of every run, (n, ...): copied into ``out`` if given, else (for one
+        group) the bound array itself or an engine buffer."""
+        if out is None and len(self._groups) == 1:
+            return self._bound(self._groups[0], name)
+        if out is None:
+            out = self._buf.get(name)
         for g in self._groups:
-            out[g.index] = g.fields[name]
+            part = self._bound(g, name)
+            if out is None:
+                out = self._buf[name] = np.zeros((self.n, *part.shape[1:]), dtype=part.dtype)
+            out[g.index] = part
         return out
 
-    def run(self, *, progress: ProgressFn | None = None) -> list[dict[str, Any]]:
-        """Step every simulation to the end and return one summary per scenario.
+    def run(self, *, progress: ProgressFn | None = None) -> list[RunSummary]:
+        """Step every run to the end and return one summary per case.
 
         Args:
-            progress: Called after each block with the number of run-equivalents done in it
+            progress: Called after each block with the run-equivalents done in it
                 (n x block / steps); it may raise to cancel the run.
 
         Returns:
-            Summaries with the keys of :func:`bracemj.simulate.simulate` (no Eq. 1 residual, no
-            wall time), plus ``contact_lost_after_3s_s`` (the part of ``contact_lost_s`` in the
-            E* window), ``diverged_s`` and ``diverged_cause``.
+            The summaries of :func:`bracemj.simulate.simulate` (Eq. 1 residuals and wall time
+            None). A diverged run has status ``"diverged"``, None figures, ``diverged_s`` and
+            ``diverged_cause`` (a MuJoCo warning or error, ``"non-finite state"`` or
+            :data:`RANK_LOST_CAUSE`).
         """
-        n, nv, steps, h = self.n, self.nv, self.steps, self.h
-        acc = RunningSummary(n=n, nu=nv, h=h, brace_y_m=np.array([s.brace_y_m for s in self.scenarios]))
+        n, nv, p, steps, h = self.n, self.nv, self.p, self.steps, self.h
+        acc = RunningSummary(n=n, nu=nv, p=p, h=h)
         block = min(BLOCK_STEPS, steps)
-        rec = {
-            "volt": np.zeros((block, n, nv)),
-            "cur": np.zeros((block + 1, n, nv)),
-            "qvel": np.zeros((block, n, nv)),
-            "err": np.zeros((block, n)),
-            "normal": np.zeros((block, n)),
-            "found": np.zeros((block, n)),
-            "elbow_y": np.zeros((block, n)),
-        }
-        buf = {
-            "qLD": np.zeros((n, self._groups[0].fields["qLD"].shape[1])),
-            "qLDiagInv": np.zeros((n, nv)),
-            "bias_minus_passive": np.zeros((n, nv)),
-            "xanchor": np.zeros((n, nv, 3)),
-            "site_xpos": np.zeros((n, self._groups[0].fields["site_xpos"].shape[1], 3)),
-            "sensordata": np.zeros((n, self._groups[0].fields["sensordata"].shape[1])),
-            "qvel": np.zeros((n, nv)),
-            "jac_elbow": np.zeros((n, 3, nv)),
-            "jacdot_elbow": np.zeros((n, 3, nv)),
-            "jac_hand": np.zeros((n, 3, nv)),
-        }
+        z = np.zeros
+        rec = {"volt": z((block, n, nv)), "cur": z((block + 1, n, nv)), "qvel": z((block, n, nv)),
+               "err": z((block, n)), "found": z((block, n, p)), "normal": z((block, n, p)),
+               "drift": z((block, n, p)), "rank": z((block, n), dtype=int),
+               # per step, turned into found, normal and drift once per block:
+               "sens": z((block, n, self._groups[0].fields["sensordata"].shape[1])), "brace": z((block, n, p, 3))}
         warn0 = [mjcompat.batch_warning_counts(g.batch.warning) for g in self._groups]
-        self._gather("act", rec["cur"][0])
+        self._field("act", out=rec["cur"][0])
         # Simulation time, accumulated as MuJoCo accumulates data.time (every run steps with the
-        # same h, so one float serves all; the single run reads data.time the same way).
+        # same h, so one float serves all; the single run reads data.time).
         t = 0.0
+        k0 = 0
         with np.errstate(divide="ignore", invalid="ignore"), mjcompat.captured_warnings():
-            k0 = 0
-            while k0 < steps:
+            while k0 < steps and acc.count < n:
                 kb = min(block, steps - k0)
                 for i in range(kb):
-                    self._step(buf, rec, i, acc, time_s=t)
+                    self._step(rec, i, acc, time_s=t)
                     t += h
                     if (k0 + i) % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
                         self._check(warn0, acc, (k0 + i + 1) * h)
+                self._check(warn0, acc, (k0 + kb) * h)
+                rec["found"][:kb] = rec["sens"][:kb, :, self._found]
+                rec["normal"][:kb] = rec["sens"][:kb, :, self._found + 1]
+                rec["drift"][:kb] = tangential_drift(rec["brace"][:kb], target_m=self._targets, normal=self._normals)
                 acc.reduce(rec, k0=k0, count=kb, motor=self._motor)
+                self._set_live(acc)   # runs found non-finite
                 rec["cur"][0] = rec["cur"][kb]
                 k0 += kb
                 if progress is not None:
                     progress(n * kb / steps)
-            self._check(warn0, acc, steps * h)
-        return acc.summaries(self.scenarios, self.arms, steps=steps)
+        if k0 < steps and progress is not None:   # every run diverged early
+            progress(n * (steps - k0) / steps)
+        return acc.summaries(self.cases, self.arms, steps=steps)
 
-    def _step(self, buf: dict[str, np.ndarray], rec: dict[str, np.ndarray], i: int, acc: RunningSummary, *,
-              time_s: float) -> None:
-        for name in _GATHERED:
-            self._gather(name, buf[name])
-        force = buf["bias_minus_passive"]
+    def _state(self, fields: dict[str, np.ndarray], time_s: float) -> State:
+        """The controller's state of the live runs, from the gathered ``fields``."""
+        f = fields if self._live is None else {name: v[self._live] for name, v in fields.items()}
+        jac, jdot_qvel = site_jacobians(self.chain, cdof=f["cdof"], cdof_dot=f["cdof_dot"], tree_com=f["tree_com"],
+                                        site_pos=f["site_pos"], qvel=f["qvel"])
+        self._qld = f["qLD"], f["qLDiagInv"]
+        return State(time_s=time_s, qpos=f["qpos"], qvel=f["qvel"], bias=f["bias"], site_pos_m=f["site_pos"],
+                     site_jac=jac, brace_jdot_qvel=jdot_qvel[:, 1:])
+
+    def _solve_rows(self, rows: np.ndarray) -> np.ndarray:
+        """M^-1 applied to rows (m, k, nv) of the live runs."""
+        return solve_mass_rows(self._solve, *self._qld, rows)
+
+    def _set_live(self, acc: RunningSummary) -> None:
+        """Stop stepping and controlling the runs that ``acc`` marks diverged."""
+        if not acc.count or (self._live is not None and len(self._live) == self.n - acc.count):
+            return
+        self._live = np.flatnonzero(~acc.diverged)
         for g in self._groups:
-            if isinstance(g.index, slice):
-                np.subtract(g.fields["qfrc_bias"], g.fields["qfrc_passive"], out=force[g.index])
-            else:
-                force[g.index] = g.fields["qfrc_bias"] - g.fields["qfrc_passive"]
-        qvel = buf["qvel"]
-        sx = buf["site_xpos"]
-        pe, ph = sx[:, self._elbow], sx[:, self._hand]
-        je, jde = planar_jacobians(anchors_m=buf["xanchor"], point_m=pe, qvel_rad_per_s=qvel,
-                                   moves=self._moves_elbow, out=(buf["jac_elbow"], buf["jacdot_elbow"]))
-        jh, _ = planar_jacobians(anchors_m=buf["xanchor"], point_m=ph, qvel_rad_per_s=qvel,
-                                 moves=self._moves_hand, out=(buf["jac_hand"], None))
-        b = self._solve(buf["qLD"], buf["qLDiagInv"], je[:, 2])
-        p = products_from_arrays(b=b, jac_elbow=je, jac_hand=jh, jacdot_elbow=jde,
-                                 bias_minus_passive=force, qvel=qvel)
-        target = self.circle.at(time_s)
-        cmd = control_law(p, elbow_y=pe[:, 1], hand_y=ph[:, 1], hand_z=ph[:, 2], target=target, params=self.params)
+            g.live = np.flatnonzero(~acc.diverged[g.sims])
+        if len(self._live):
+            self._controller = make_controller([self.cases[i] for i in self._live],
+                                               [self.arms[i] for i in self._live])
+
+    def _step(self, rec: dict[str, np.ndarray], i: int, acc: RunningSummary, *, time_s: float) -> None:
+        """Control, step and record step ``i`` of the block for every live run."""
+        fields = {name: self._field(name) for name in _STATE_FIELDS}
+        fields["qvel"] = self._field("qvel", out=rec["qvel"][i])
         volt = rec["volt"][i]
-        np.multiply(self._kv, torque(cmd, b=b, jac_elbow=je, jac_hand=jh), out=volt)
-        if acc.count:
-            volt[acc.diverged] = 0.0
-        rec["qvel"][i] = qvel
-        rec["err"][i] = np.hypot(target[0] - ph[:, 1], target[1] - ph[:, 2])
-        rec["elbow_y"][i] = pe[:, 1]
+        if self._live is not None:   # stopped runs: no voltage, and no rank for rank_B_min
+            volt[:] = 0.0
+            rec["rank"][i] = self.p
+            if not len(self._live):
+                return
+        live = slice(None) if self._live is None else self._live
+        state = self._state(fields, time_s)
+        cmd = self._controller(state, self._solve_rows)
+        volt[live] = cmd.voltage_V
+        rec["err"][i, live] = cmd.hand_error_m
+        rec["rank"][i, live] = cmd.rank_B
+        rec["brace"][i, live] = state.site_pos_m[:, 1:]
+        lost = cmd.rank_B < self.p
+        if lost.any():   # no force law there (the single run raises ControllabilityLost)
+            stopped = np.arange(self.n)[live][lost]
+            acc.diverge(stopped, time_s=time_s, cause=RANK_LOST_CAUSE)
+            volt[stopped] = 0.0
+            self._set_live(acc)
         for g in self._groups:
+            if g.live is not None and not len(g.live):
+                continue
             g.fields["ctrl"][:] = volt[g.index]
-            ids = None if not acc.count else np.flatnonzero(~acc.diverged[g.sims])
             try:
-                g.batch.step(ids, stage=_STAGE_VEL)
+                g.batch.step(g.live, stage=_STAGE_VEL)
             except mjbatch.SimulationError as exc:
-                acc.diverge(g.sims[exc.ids], time_s=time_s, cause=str(exc))
-        self._gather("act", rec["cur"][i + 1])
-        sens = self._gather("sensordata", buf["sensordata"])
-        rec["found"][i] = sens[:, self._found]
-        rec["normal"][i] = sens[:, self._fn]
+                acc.diverge(g.sims[exc.ids], time_s=time_s, cause=str(exc))   # ids: the batch's own
+        self._set_live(acc)
+        self._field("act", out=rec["cur"][i + 1])
+        self._field("sensordata", out=rec["sens"][i])
 
     def _check(self, warn0: list[np.ndarray], acc: RunningSummary, time_s: float) -> None:
+        """Mark runs diverged whose MuJoCo warning counters rose (the single run raises there)."""
         for g, w0 in zip(self._groups, warn0, strict=True):
-            rose = (mjcompat.batch_warning_counts(g.batch.warning) != w0)
+            rose = mjcompat.batch_warning_counts(g.batch.warning) != w0
             for j in np.flatnonzero(rose.any(axis=1)):
-                sim = int(g.sims[j])
-                if not acc.diverged[sim]:
-                    names = [mjcompat.WARNING_NAMES[w] for w in np.flatnonzero(rose[j])]
-                    acc.diverge(np.array([sim]), time_s=time_s, cause=f"MuJoCo warning {', '.join(names)}")
+                names = [mjcompat.WARNING_NAMES[w] for w in np.flatnonzero(rose[j])]
+                acc.diverge(g.sims[[j]], time_s=time_s, cause=f"MuJoCo warning {', '.join(names)}")
+        self._set_live(acc)
 
 
-def engine_key(scenario: Scenario) -> tuple:
-    """Scenarios with equal keys can share one :class:`BatchEngine`."""
-    return (scenario.braced, scenario.controller_friction, scenario.timestep_s, scenario.steps)
+def run_batch(cases: Sequence[Case], *, nthread: int = 0, models: ModelCache | None = None,
+              progress: ProgressFn | None = None) -> list[RunSummary]:
+    """Run many cases together and return one summary per case, in order.
 
-
-def run_batch(
-    scenarios: Sequence[Scenario],
-    *,
-    nthread: int = 0,
-    scene: Path | None = None,
-    models: ModelCache | None = None,
-    progress: ProgressFn | None = None,
-) -> list[dict[str, Any]]:
-    """Run many scenarios together and return one summary per scenario, in order.
-
-    Scenarios are split into engines by :func:`engine_key` (braced, controller friction, time
-    step, number of steps); each engine steps its runs in ``mujoco.batch`` batches.
+    Cases are split into engines by :func:`engine_key`; each engine steps its runs in one
+    ``mujoco.batch`` batch per model layout.
 
     Args:
-        scenarios: The runs.
+        cases: The runs.
         nthread: Threads of MuJoCo's batch pool (0: all CPUs).
-        scene: The scene file for :func:`bracemj.model.build_model` (default ``mjcf/scene.xml``).
-        models: A model cache to reuse (default: a new one for ``scene``).
+        models: A model cache to reuse (default: a new one).
         progress: See :meth:`BatchEngine.run`.
 
     Returns:
-        Summaries (see :meth:`BatchEngine.run`). A run that diverges gets status
-        ``"diverged"`` and None figures; the other runs are unaffected.
+        The summaries (see :meth:`BatchEngine.run`).
+
+    Raises:
+        ModelError: A model cannot be built, or has ball or free joints.
+        CaseError: A case's initial posture cannot be reached.
     """
-    scenarios = list(scenarios)
-    models = ModelCache(scene) if models is None else models
+    cases = list(cases)
+    models = ModelCache() if models is None else models
     parts: dict[tuple, list[int]] = {}
-    for i, s in enumerate(scenarios):
-        parts.setdefault(engine_key(s), []).append(i)
-    out: list[dict[str, Any] | None] = [None] * len(scenarios)
+    for i, c in enumerate(cases):
+        parts.setdefault(engine_key(c), []).append(i)
+    out: list[RunSummary | None] = [None] * len(cases)
     for idx in parts.values():
-        engine = BatchEngine([scenarios[i] for i in idx], models=models, nthread=nthread)
+        engine = BatchEngine([cases[i] for i in idx], models=models, nthread=nthread)
         for i, summary in zip(idx, engine.run(progress=progress), strict=True):
             out[i] = summary
     return out  # type: ignore[return-value]

@@ -1,11 +1,11 @@
 """The result cache of sweeps: one JSON file per finished run, written atomically.
 
-A run is identified by a key: the SHA-256 of its scenario (every input), the SHA-256 of its
-compiled model's XML and the bracemj version. The entry ``<key>.json`` holds that identity,
+A run is identified by a key: the SHA-256 of its case (``Case.to_dict()``, every input), the
+SHA-256 of its compiled model's XML and the bracemj version. The entry ``<key>.json`` holds that identity,
 the run's summary and a checksum of both. An entry is trusted only if it parses, its format
 is this module's, its identity hashes to its file name and to the key asked for, and the
 checksum matches; anything else (a truncated file, an edited summary, a file copied from
-another scenario, model or version) is "rejected" and the run is recomputed.
+another case, model or version) is "rejected" and the run is recomputed.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ from typing import Any
 
 from bracemj import __version__
 from bracemj.atomic import atomic_write_text
-from bracemj.scenario import Scenario
+from bracemj.case import Case
 
 #: Format tag of an entry; a change of layout changes it, and old entries are then rejected.
-ENTRY_FORMAT = "bracemj-result-2"
+ENTRY_FORMAT = "bracemj-result-3"
 
 
 def _canonical(value: Any) -> str:
@@ -32,14 +32,14 @@ def _sha256(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def identity(scenario: Scenario, *, model_sha256: str) -> dict[str, Any]:
-    """What a cached result depends on: the scenario, the model XML hash and the bracemj version."""
-    return {"scenario": scenario.to_dict(), "model_sha256": model_sha256, "bracemj": __version__}
+def identity(case: Case, *, model_sha256: str) -> dict[str, Any]:
+    """What a cached result depends on: the case, the model XML hash and the bracemj version."""
+    return {"case": case.to_dict(), "model_sha256": model_sha256, "bracemj": __version__}
 
 
-def result_key(scenario: Scenario, *, model_sha256: str) -> str:
+def result_key(case: Case, *, model_sha256: str) -> str:
     """The cache key of a run: SHA-256 (hex) of its canonical :func:`identity`."""
-    return _sha256(_canonical(identity(scenario, model_sha256=model_sha256)))
+    return _sha256(_canonical(identity(case, model_sha256=model_sha256)))
 
 
 class ResultCache:
@@ -80,15 +80,15 @@ class ResultCache:
             return None
         return summary
 
-    def put(self, key: str, *, scenario: Scenario, model_sha256: str, summary: dict[str, Any]) -> Path:
-        """Store a finished run's summary under its key, atomically.
+    def put(self, key: str, *, case: Case, model_sha256: str, summary: dict[str, Any]) -> Path:
+        """Store a finished run's summary (``RunSummary.to_dict()``) under its key, atomically.
 
         Raises:
-            ValueError: ``key`` is not the key of ``scenario`` and ``model_sha256``.
+            ValueError: ``key`` is not the key of ``case`` and ``model_sha256``.
         """
-        ident = identity(scenario, model_sha256=model_sha256)
+        ident = identity(case, model_sha256=model_sha256)
         if _sha256(_canonical(ident)) != key:
-            raise ValueError(f"cache key {key} does not belong to this scenario and model")
+            raise ValueError(f"cache key {key} does not belong to this case and model")
         entry = {
             "format": ENTRY_FORMAT,
             "key": key,

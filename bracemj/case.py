@@ -39,6 +39,14 @@ PAD_RADIUS_M: float = 0.005
 
 ReducerSide = Literal["rotor", "joint"]
 
+#: The control laws a case may name, as "module:class"; each class has ``for_cases(cases, *,
+#: tasks, voltage_gain_V_per_Nm)``, ``__call__(state, solve_mass) -> Command``, ``braced``,
+#: ``p`` and ``free()`` (see :class:`bracemj.controller.PaperController`).
+CONTROLLERS: dict[str, str] = {
+    "paper": "bracemj.controller:PaperController",
+    "optimal": "bracemj.optimal:OptimalController",
+}
+
 
 def _number(value: Any, *, what: str, low: float | None = None, low_open: bool = False,
             high: float | None = None, high_open: bool = False) -> float:
@@ -291,6 +299,7 @@ class Case:
         posture: The posture task.
         pad_radius_m: Radius of each brace's collision pad [m].
         remove_bodies: Bodies of the MJCF (with their subtrees) to delete, e.g. loose objects.
+        controller: The control law by name (:data:`CONTROLLERS`): "paper" (Eqs. 23-25).
         base_dir: Folder that a relative ``mjcf`` is relative to (the case file's).
     """
 
@@ -312,6 +321,7 @@ class Case:
     posture: Posture = Posture()
     pad_radius_m: float = PAD_RADIUS_M
     remove_bodies: tuple[str, ...] = ()
+    controller: str = "paper"
     base_dir: Path | None = None
 
     def __post_init__(self) -> None:
@@ -348,6 +358,8 @@ class Case:
         if isinstance(self.remove_bodies, str):
             raise CaseError(f"remove_bodies must be a list of body names, got {self.remove_bodies!r}")
         set_(self, "remove_bodies", tuple(_text(b, what="remove_bodies[]") for b in self.remove_bodies))
+        if self.controller not in CONTROLLERS:
+            raise CaseError(f"controller must be one of {sorted(CONTROLLERS)}, got {self.controller!r}")
         sites = [b.site for b in self.braces]
         if len(set(sites)) != len(sites):
             raise CaseError(f"two braces name the same site: {sites}")
@@ -408,7 +420,7 @@ class Case:
             "duration_s": self.duration_s, "braced": self.braced, "load_kg": self.load_kg,
             "timestep_s": self.timestep_s, "reducer_friction_side": self.reducer_friction_side,
             "gravity_m_per_s2": list(self.gravity_m_per_s2), "pad_radius_m": self.pad_radius_m,
-            "remove_bodies": list(self.remove_bodies),
+            "remove_bodies": list(self.remove_bodies), "controller": self.controller,
             "trajectory": {f: _plain(getattr(self.trajectory, f)) for f in _fields(Trajectory)},
             "brace": [b.to_dict() for b in self.braces],
             "posture": dataclasses.asdict(self.posture),

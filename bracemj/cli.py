@@ -16,10 +16,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from bracemj.case import CONTROLLERS
 from bracemj.errors import BracemjError, SimulationDiverged
 
 #: Subcommand modules, each with ``add_parser(subparsers)``.
-COMMAND_MODULES: tuple[str, ...] = ("bracemj.cli", "bracemj.cli_sweep", "bracemj.cli_render", "bracemj.validate.cli")
+COMMAND_MODULES: tuple[str, ...] = ("bracemj.cli", "bracemj.cli_sweep", "bracemj.cli_render", "bracemj.validate.cli",
+                                     "bracemj.cli_floor")
 
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
@@ -64,6 +66,8 @@ def add_case_arguments(parser: argparse.ArgumentParser) -> None:
                    help="the controller's sliding-friction K of Eq. 13 for every brace, 0 <= K < 1")
     g.add_argument("--reducer-side", choices=("rotor", "joint"), default=None,
                    help="where the reducer friction d_m acts (see docs/parameters.md)")
+    g.add_argument("--controller", choices=sorted(CONTROLLERS), default=None,
+                   help="the control law (default: the case's, paper = Eqs. 23-25)")
 
 
 def _point(values: list[float], *, base: tuple[float, float, float], option: str) -> tuple[float, float, float]:
@@ -85,7 +89,7 @@ def case_from_args(args: argparse.Namespace):
     if args.free:
         top["braced"] = False
     for option, field in (("load", "load_kg"), ("duration", "duration_s"), ("timestep", "timestep_s"),
-                          ("reducer_side", "reducer_friction_side")):
+                          ("reducer_side", "reducer_friction_side"), ("controller", "controller")):
         if getattr(args, option) is not None:
             top[field] = getattr(args, option)
     if args.hand0 is not None:
@@ -108,7 +112,8 @@ def case_from_args(args: argparse.Namespace):
     if args.force is not None:
         forces = args.force * len(case.braces) if len(args.force) == 1 else args.force
         if len(forces) != len(case.braces):
-            raise_bad_input(f"--force takes 1 or {len(case.braces)} values (one per brace), got {len(args.force)}")
+            raise_bad_input(f"--force takes 1 or {len(case.braces)} values (one per brace), got {len(args.force)}"
+                            if len(case.braces) > 1 else f"--force takes 1 value (one brace), got {len(args.force)}")
         for i, f in enumerate(forces):
             case = case.replace_brace(i, force_N=f)
     for option, field in (("friction", "friction"), ("controller_friction", "controller_friction")):
@@ -145,6 +150,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--record-every", type=int, default=1, metavar="K",
                    help="keep every K-th step in timeseries.npz (the summary uses every step)")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of the text summary")
+    p.add_argument("--brace-optimizer", choices=("lookahead", "extremum"), default=None,
+                   help="move the first brace while the arm runs: lookahead (internal model) or extremum "
+                        "(measured energy per period) (see docs/online.md)")
+    p.add_argument("--load-schedule", default=None, metavar="T:KG,...",
+                   help='change the hand load at these times without telling the controller, e.g. "0:0,40:1.2"')
     p.set_defaults(run=run_simulate)
     add_cases_parser(subparsers)
 
@@ -188,6 +198,10 @@ def run_simulate(args: argparse.Namespace) -> int:
 
     out_dir = check_out_dir(args.out)
     case = case_from_args(args)
+    if args.brace_optimizer is not None or args.load_schedule is not None:
+        from bracemj.online import run_simulate_online
+
+        return run_simulate_online(args, case=case, out_dir=out_dir)
     if args.record_every < 1:
         raise_bad_input(f"--record-every must be >= 1, got {args.record_every}")
     with warnings.catch_warnings(record=True) as caught:

@@ -1,41 +1,76 @@
-"""``bracemj sweep`` and ``bracemj study initial-values``: the paper's Secs. 4.2-4.3 studies."""
+"""``bracemj sweep`` and ``bracemj study initial-values``: the paper's Secs. 4.2-4.3 studies,
+for any braced case."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import signal
 import sys
 from collections.abc import Iterator
 
-from bracemj.errors import ScenarioError
+from bracemj.errors import CaseError
+
+#: How long ``--dask`` waits for the scheduler to answer [s].
+DASK_CONNECT_TIMEOUT_S = 10.0
 
 _PAPER_LOADS = "0:1.2:0.2"
 _PAPER_CENTERS = "0.8,0.9,1.0"
 _PAPER_BRACES = "0.2:1.0:0.05"
 
 
+def _add_base_case_arguments(parser: argparse.ArgumentParser) -> None:
+    """The case and the overrides a study applies to every run (the other case options of
+    ``simulate`` are what the studies vary)."""
+    g = parser.add_argument_group("case (default: the paper's Sec. 4.1 braced case; see 'bracemj cases')")
+    g.add_argument("--case", default="paper", metavar="NAME_OR_FILE",
+                   help="a shipped case name or a case file (.toml) (default: paper)")
+    g.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time of each run [s]")
+    g.add_argument("--timestep", type=float, default=None, metavar="S", help="physics step [s]")
+    g.add_argument("--friction", type=float, default=None, metavar="MU",
+                   help="every surface's friction coefficient mu (0 = frictionless)")
+    g.add_argument("--controller-friction", type=float, default=None, metavar="K",
+                   help="the controller's sliding-friction K of Eq. 13 for every brace, 0 <= K < 1")
+
+
+def _base_case(args: argparse.Namespace):
+    """The case with the overrides of :func:`_add_base_case_arguments`, through
+    :func:`bracemj.cli.case_from_args` (every other case option left at the case's value)."""
+    from bracemj.cli import _Parser, add_case_arguments, case_from_args
+
+    defaults = _Parser(allow_abbrev=False)
+    add_case_arguments(defaults)
+    ns = defaults.parse_args([])
+    for name in ("case", "duration", "timestep", "friction", "controller_friction"):
+        setattr(ns, name, getattr(args, name))
+    return case_from_args(ns)
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``bracemj sweep`` and ``bracemj study``."""
-    from bracemj.sweep import PAPER_CENTER_Z_M, Grid
+    from bracemj.sweep.grid import MAX_RUNS
 
     p = subparsers.add_parser(
-        "sweep", help="the bracing-position sweep of Figs. 9-16 (357 runs by default)",
-        description="Run E*_sum against bracing position for every load and centre (default: the paper's grid), "
-                    "write sweep.csv, one figure per load and the table against the paper. Finished runs are "
-                    "cached in OUT/cache, so an interrupted sweep resumes where it stopped.",
+        "sweep", allow_abbrev=False, help="the bracing-position sweep of Figs. 9-16 (357 runs by default)",
+        description="Run E*_sum against the first brace's position for every force, load and centre (default for "
+                    "the paper's case: the paper's grid, 357 runs; for any other case: its own values), write "
+                    "sweep.csv, one figure per load and the table against the paper. Finished runs are cached in "
+                    "OUT/cache, so an interrupted sweep resumes where it stopped.",
     )
-    p.add_argument("--loads", default=_PAPER_LOADS, metavar="LIST",
-                   help=f"hand loads M [kg]: a,b,c or inclusive start:stop:step (default {_PAPER_LOADS})")
-    p.add_argument("--centers-y", default=_PAPER_CENTERS, metavar="LIST",
-                   help=f"trajectory centres y_c [m] (default {_PAPER_CENTERS}: A, B, C)")
-    p.add_argument("--center-z", type=float, default=PAPER_CENTER_Z_M, metavar="Z",
-                   help=f"the centres' z_c [m] (default {PAPER_CENTER_Z_M:g})")
-    p.add_argument("--braces", default=_PAPER_BRACES, metavar="LIST",
-                   help=f"bracing positions y_d2 = y_2(0) [m] (default {_PAPER_BRACES})")
-    duration = Grid().duration_s
-    p.add_argument("--duration", type=float, default=duration, metavar="S",
-                   help=f"seconds per run (default {duration:g})")
+    _add_base_case_arguments(p)
+    g = p.add_argument_group("grid (LIST: a,b,c or inclusive start:stop:step; default: the paper's grid for the "
+                             "paper's case, else the case's own value)")
+    g.add_argument("--loads", default=None, metavar="LIST", help=f"hand loads M [kg] (paper: {_PAPER_LOADS})")
+    g.add_argument("--centers-y", default=None, metavar="LIST",
+                   help=f"trajectory centres y_c [m] (paper: {_PAPER_CENTERS}: A, B, C)")
+    g.add_argument("--center-z", type=float, default=None, metavar="Z", help="the centres' z_c [m] (paper: 0.5)")
+    g.add_argument("--braces", default=None, metavar="LIST",
+                   help=f"first brace's target y [m], placed on its surface (paper: y_d2 = y_2(0), {_PAPER_BRACES})")
+    g.add_argument("--forces", default=None, metavar="LIST",
+                   help="desired normal force f_nd of every brace [N] (default: the case's, paper 30)")
+    g.add_argument("--max-runs", type=int, default=MAX_RUNS, metavar="N",
+                   help=f"refuse grids of more runs (default {MAX_RUNS})")
     p.add_argument("--out", default="bracemj_sweep", metavar="DIR", help="output folder (default: bracemj_sweep)")
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="units of work at once: 1 = one process, MuJoCo's threads on every CPU (default); "
@@ -50,13 +85,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run_sweep_command)
 
-    study = subparsers.add_parser("study", help="the paper's other studies",
+    study = subparsers.add_parser("study", allow_abbrev=False, help="the paper's other studies",
                                   description="Studies of the paper beyond the sweep.")
     sub = study.add_subparsers(dest="study", metavar="STUDY", parser_class=type(study))
     sub.required = True
-    iv = sub.add_parser("initial-values", help="Figs. 5-8: nine initial hand positions, e(t) and e_ij(t)",
+    iv = sub.add_parser("initial-values", allow_abbrev=False,
+                        help="Figs. 5-8: nine initial hand positions, e(t) and e_ij(t)",
                         description="Nine runs from a 3 x 3 grid (0.1 m) of initial hand positions around the "
-                                    "centre; figures of e(t) and e_ij(t) and the table against the paper.")
+                                    "trajectory's centre, in its plane; figures of e(t) and e_ij(t) and the table "
+                                    "against the paper.")
+    _add_base_case_arguments(iv)
     iv.add_argument("--out", default="bracemj_initial_values", metavar="DIR",
                     help="output folder (default: bracemj_initial_values)")
     iv.set_defaults(run=run_initial_values_command)
@@ -77,52 +115,59 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 
 
 def _grid(args: argparse.Namespace):
-    from bracemj.sweep import Grid, parse_values
+    """The grid of the options; every run is checked when the sweep starts, before any output."""
+    from bracemj.case import load_case
+    from bracemj.sweep.grid import Grid, parse_values
 
     if args.workers < 1:
-        raise ScenarioError(f"--workers must be >= 1, got {args.workers}")
+        raise CaseError(f"--workers must be >= 1, got {args.workers}")
     if args.batch_size is not None and args.batch_size < 1:
-        raise ScenarioError(f"--batch-size must be >= 1, got {args.batch_size}")
-    base = Grid().base
-    try:
-        base = base.replace(duration_s=args.duration)
-    except ScenarioError as exc:
-        raise ScenarioError(f"--duration: {exc}") from None
-    grid = Grid(
-        loads_kg=parse_values(args.loads, name="--loads"),
-        centers_y_m=parse_values(args.centers_y, name="--centers-y"),
-        center_z_m=args.center_z,
-        braces_y_m=parse_values(args.braces, name="--braces"),
-        duration_s=args.duration,
-        base=base,
-    )
-    grid.scenarios()  # every run validated before anything is written
+        raise CaseError(f"--batch-size must be >= 1, got {args.batch_size}")
+    if args.max_runs < 1:
+        raise CaseError(f"--max-runs must be >= 1, got {args.max_runs}")
+    default = Grid.for_case(load_case(args.case))
+    changes = {"base": _base_case(args), "max_runs": args.max_runs}
+    for option, field in (("loads", "loads_kg"), ("centers_y", "centers_y_m"), ("braces", "braces_y_m"),
+                          ("forces", "forces_N")):
+        text = getattr(args, option)
+        if text is not None:
+            changes[field] = parse_values(text, name=f"--{option.replace('_', '-')}", max_values=args.max_runs)
+    if args.center_z is not None:
+        changes["center_z_m"] = args.center_z
+    grid = dataclasses.replace(default, **changes)
+    grid.cases()  # the grid's own checks (axes, run count, loads, brace targets)
     return grid
+
+
+def _dask_client(address: str):
+    try:
+        from distributed import Client
+    except ImportError:
+        raise CaseError("--dask needs Dask distributed: pip install 'bracemj[dask]'") from None
+    try:
+        return Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
+    except (OSError, ValueError, TypeError) as exc:
+        raise CaseError(f"--dask: no Dask scheduler answered at {address!r} within {DASK_CONNECT_TIMEOUT_S:g} s "
+                        f"({type(exc).__name__}: {exc}); start one with 'dask scheduler' or fix the address") from None
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
     """``bracemj sweep``."""
-    from bracemj.sweep import sweep
+    from bracemj.cli import check_out_dir
+    from bracemj.sweep.compare import comparison_markdown
+    from bracemj.sweep.report import sweep
 
+    out = check_out_dir(args.out)
     grid = _grid(args)
-    executor = None
-    client = None
-    if args.dask is not None:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise ScenarioError("--dask needs Dask distributed: pip install 'bracemj[dask]'") from None
-        client = Client(args.dask)
-        executor = client.get_executor()
+    client = None if args.dask is None else _dask_client(args.dask)
     try:
         with _sigterm_as_interrupt():
-            report = sweep(grid, out_dir=args.out, executor=executor, workers=args.workers,
-                           batch_size=args.batch_size, optimize=not args.no_optimize, progress=not args.no_progress)
+            report = sweep(grid, out_dir=out, executor=None if client is None else client.get_executor(),
+                           workers=args.workers, batch_size=args.batch_size, optimize=not args.no_optimize,
+                           progress=not args.no_progress)
     finally:
         if client is not None:
             client.close()
-    from bracemj.sweep import comparison_markdown
-
     n = len(report.rows)
     print(f"{n} runs: {report.run.computed} computed, {n - report.run.computed} from the cache"
           + (f", {report.run.rejected} cache entries rejected and recomputed" if report.run.rejected else ""))
@@ -134,11 +179,13 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
 
 def run_initial_values_command(args: argparse.Namespace) -> int:
-    """``bracemj study initial-values``."""
+    """``bracemj study initial-values``: ``--out`` and the nine starts checked, then the runs."""
+    from bracemj.cli import check_out_dir
     from bracemj.study import initial_values, write_initial_values
 
-    study = initial_values()
-    files = write_initial_values(study, out_dir=args.out)
+    out = check_out_dir(args.out)
+    study = initial_values(_base_case(args))  # every start is checked before the first run
+    files = write_initial_values(study, out_dir=out)
     print(files[-2].read_text(), end="")
     for path in files:
         print(f"  wrote {path}")

@@ -16,10 +16,6 @@ class CaseError(BracemjError, ValueError):
     finite, names something the model lacks, or is geometrically unreachable."""
 
 
-#: The former name of :class:`CaseError`, kept for code written against bracemj 0.1.
-ScenarioError = CaseError
-
-
 class ModelError(BracemjError):
     """The MJCF model is missing, does not compile, or lacks a named element."""
 

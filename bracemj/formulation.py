@@ -4,12 +4,13 @@ controller with its tasks, stacked over a batch of runs that share one arm layou
 from __future__ import annotations
 
 import functools
+import importlib
 from collections.abc import Sequence
 
 import mujoco
 import numpy as np
 
-from bracemj.case import Case
+from bracemj.case import CONTROLLERS, Case
 from bracemj.controller import PaperController
 from bracemj.errors import CaseError, ModelError
 from bracemj.ik import SiteTarget, solve_posture
@@ -153,8 +154,11 @@ def make_controller(cases: Sequence[Case], arms: Sequence[Arm]) -> PaperControll
             kp_Nm_per_rad=_column(cases, lambda c: c.posture.kp_Nm_per_rad),
             kd_Nms_per_rad=_column(cases, lambda c: c.posture.kd_Nms_per_rad),
         ))
-    return PaperController.for_cases(cases, tasks=tasks,
-                                     voltage_gain_V_per_Nm=np.stack([a.voltage_gain_V_per_Nm for a in arms]))
+    if any(c.controller != case0.controller for c in cases):
+        raise CaseError("one controller batch needs the same controller in every run")
+    module, name = CONTROLLERS[case0.controller].split(":")
+    cls = getattr(importlib.import_module(module), name)
+    return cls.for_cases(cases, tasks=tasks, voltage_gain_V_per_Nm=np.stack([a.voltage_gain_V_per_Nm for a in arms]))
 
 
 def brace_site_ids(case: Case, arm: Arm) -> list[int]:

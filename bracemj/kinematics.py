@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from bracemj.errors import ScenarioError
+from bracemj.errors import CaseError
 
 #: Relative round-off allowed at the edge of the workspace: a point this close to full
 #: extension (|cos q| <= 1 + 1e-9) is treated as exactly reachable, anything beyond is an error.
@@ -38,12 +38,12 @@ def two_link_ik(y: float, z: float, *, l1: float, l2: float, what: str) -> tuple
         second link [rad].
 
     Raises:
-        ScenarioError: The point is outside the annulus |l1 - l2| <= r <= l1 + l2.
+        CaseError: The point is outside the annulus |l1 - l2| <= r <= l1 + l2.
     """
     r = math.hypot(y, z)
     c = (r * r - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
     if not -1.0 - _ROUND_OFF <= c <= 1.0 + _ROUND_OFF:
-        raise ScenarioError(
+        raise CaseError(
             f"{what} at ({y:.4g}, {z:.4g}) m is {r:.4g} m from its chain's base; "
             f"reachable distances are {abs(l1 - l2):.4g} to {l1 + l2:.4g} m"
         )

@@ -123,6 +123,7 @@ def _add_surface(spec: mujoco.MjSpec, case: Case, i: int) -> None:
         geom.size = [s.radius_m - rho, 0.0, 0.0]
     bit = 1 << (FIRST_PAD_BIT + i)
     geom.contype, geom.conaffinity = 0, bit
+    geom.margin, geom.gap = 0.0, 0.0  # not the file's default: contact exactly at C = 0
     geom.friction = [brace.friction, 0.005, 0.0001]
     geom.condim = 1 if brace.friction == 0.0 else 3
     if spec.material("table") is not None:
@@ -141,6 +142,7 @@ def _add_pad(spec: mujoco.MjSpec, case: Case, i: int) -> None:
     pad = body.add_geom(name=f"{brace.site}_pad", type=mujoco.mjtGeom.mjGEOM_SPHERE,
                         size=[case.pad_radius_m, 0, 0], pos=list(site.pos))
     pad.contype, pad.conaffinity = 1 << (FIRST_PAD_BIT + i), 0
+    pad.margin, pad.gap = 0.0, 0.0
     pad.density = 0.0
     pad.mass = 0.0
     pad.friction = [0.0, 0.0, 0.0]

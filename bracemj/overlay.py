@@ -1,14 +1,19 @@
-"""What the video and the viewer draw on top of the arm, in one place.
+"""What the video and the viewer draw on top of the arm, and where they look from.
 
-- the target circle (green line) and the current target point (green dot);
+- the target circle (green line, in its own plane) and the current target point (green dot);
 - the hand's trail (yellow line) over the last trajectory period;
-- an arrow at the elbow (red) pointing up, the table's push on the arm: its length is
-  MuJoCo's contact normal force times :data:`FORCE_ARROW_M_PER_N`, and it is absent
-  whenever that force is zero (free arm, contact lost);
-- a text line with the time t, the motor energy E_sum so far and the normal force f_n.
+- one arrow per brace (red) at the braced site along its surface's normal there, the surface's
+  push on the arm: its length is MuJoCo's contact normal force times
+  :data:`FORCE_ARROW_M_PER_N`, and it is absent whenever that force is zero (free arm,
+  contact lost);
+- a text line with the time t, the motor energy E_sum so far and each brace's normal force f_n.
 
-Everything lies in the arm's plane x = 0. The functions append ``mjvGeom`` entries to a
-``mjvScene`` (the offscreen renderer's scene, or the passive viewer's ``user_scn``).
+The functions append ``mjvGeom`` entries to a ``mjvScene`` (the offscreen renderer's scene, or
+the passive viewer's ``user_scn``); everything is in world coordinates [m].
+
+:func:`frame_points` is the camera for an arm file without a ``side`` camera (a user's own
+MJCF has none): a free camera that looks at the bounding box of given points (the arm's sites
+and bodies and the target circle), from the side of a planar arm.
 """
 
 from __future__ import annotations
@@ -17,17 +22,19 @@ import collections
 import dataclasses
 import itertools
 import math
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
 
 from bracemj import mjcompat
-from bracemj.trajectory import Circle
+from bracemj.case import Brace, Trajectory
+from bracemj.model import site_plane_normal
 
 #: Arrow length per newton of normal force [m/N]: the paper's f_nd = 30 N draws 0.15 m.
 FORCE_ARROW_M_PER_N = 0.005
-#: Arrow shaft radius [m]; wider than the links (0.018 m) so that it shows around link 3
-#: when that link stands upright over the elbow.
+#: Arrow shaft radius [m]; wider than the paper arm's links (0.018 m) so that it shows around
+#: link 3 when that link stands upright over the elbow.
 FORCE_ARROW_RADIUS_M = 0.025
 #: Line segments of the target circle.
 CIRCLE_SEGMENTS = 64
@@ -38,59 +45,87 @@ TRAIL_WIDTH_PX = 3.0
 TRAIL_SPACING_S = 0.05
 #: Radius of the current-target dot [m].
 TARGET_DOT_RADIUS_M = 0.012
+#: Longest text MuJoCo stores in ``mjvGeom.label`` (a char[100]).
+LABEL_MAX_CHARS = 99
+#: The text's anchor: this far in front of the camera [m], at these fractions of the half
+#: height (up) and half width (left) of the picture there.
+LABEL_DISTANCE_M = 0.5
+LABEL_UP_FRACTION = 0.88
+LABEL_LEFT_FRACTION = 0.96
 
-#: Colours (RGBA in [0, 1]). The arrow is the only strongly red object in the picture
-#: (links are blue, the table brown, the trail yellow, the circle green), which the tests use.
+#: Colours (RGBA in [0, 1]). The arrows are the only strongly red objects in the shipped
+#: scenes (links blue, table brown, trail yellow, circle green), which the tests use.
 ARROW_RGBA = np.array([0.95, 0.05, 0.05, 1.0], np.float32)
 CIRCLE_RGBA = np.array([0.1, 0.75, 0.2, 1.0], np.float32)
 TRAIL_RGBA = np.array([1.0, 0.85, 0.1, 1.0], np.float32)
 _EYE = np.eye(3).ravel()
 _ZERO3 = np.zeros(3)
 
+#: Automatic framing. Side view of a planar arm: looking along the normal of its plane, tilted
+#: down this much [deg] (so that a horizontal surface shows as a band, not a line).
+SIDE_ELEVATION_DEG = -10.0
+#: Arm planes tilted more than this from vertical are seen from above instead [-] (|n_z|).
+UPRIGHT_PLANE_MAX_NZ = 0.5
+#: A 3-D arm is seen from this elevation [deg], turned this much from its side [deg].
+OBLIQUE_ELEVATION_DEG = -25.0
+OBLIQUE_AZIMUTH_OFFSET_DEG = 30.0
+#: Steepest view down [deg] (MuJoCo's free camera degenerates at -90).
+STEEPEST_ELEVATION_DEG = -85.0
+#: The framed points fill at most 1 / FRAME_MARGIN of the picture's half width and half height.
+FRAME_MARGIN = 1.15
+#: Closest the camera may come to the framed points' centre [m].
+MIN_DISTANCE_M = 0.5
+
 
 @dataclasses.dataclass(frozen=True)
 class OverlayState:
-    """What the overlays show at one instant.
+    """What the overlays show at one instant (p braces drawn; p = 0 for a free run).
 
     Attributes:
         t_s: Simulated time [s].
         braced: Whether the braced law runs (shown in the text).
-        target_m: Target hand position (y, z) [m].
-        elbow_m: Elbow position (y, z) [m].
-        normal_force_N: MuJoCo's contact normal force on the elbow [N] (0 when free).
+        target_m: Target hand position r_d(t), (3,) [m].
+        brace_m: Braced sites' positions, (p, 3) [m].
+        brace_normal: Unit surface normals at them, pointing to the arm's side, (p, 3) [-].
+        normal_force_N: MuJoCo's contact normal force on each braced site, (p,) [N] (0: no contact).
         energy_J: Motor input energy E_sum from t = 0 to t_s, summed over the motors [J].
     """
 
     t_s: float
     braced: bool
-    target_m: tuple[float, float]
-    elbow_m: tuple[float, float]
-    normal_force_N: float
+    target_m: np.ndarray
+    brace_m: np.ndarray
+    brace_normal: np.ndarray
+    normal_force_N: np.ndarray
     energy_J: float
+
+
+def surface_normals(braces: Sequence[Brace], brace_m: np.ndarray) -> np.ndarray:
+    """Each brace's unit surface normal at its site's position ``brace_m`` (p, 3) [m], (p, 3) [-]."""
+    return np.array([b.surface.normal_at(np.asarray(r)) for b, r in zip(braces, brace_m, strict=True)]).reshape(-1, 3)
 
 
 class Trail:
     """The hand's recent path: points at least ``spacing_s`` apart, within the last ``window_s``.
 
     Args:
-        window_s: How far back the trail reaches [s] (one trajectory period by default in
-            the callers).
+        window_s: How far back the trail reaches [s] (one trajectory period in the callers).
         spacing_s: Minimum time between kept points [s].
     """
 
     def __init__(self, *, window_s: float, spacing_s: float) -> None:
         self.window_s = window_s
         self.spacing_s = spacing_s
-        self._points: collections.deque[tuple[float, float, float]] = collections.deque()
+        self._points: collections.deque[tuple[float, np.ndarray]] = collections.deque()
 
-    def add(self, t_s: float, y_m: float, z_m: float) -> None:
-        """Record the hand at time ``t_s``; a time earlier than the last point clears the trail."""
+    def add(self, t_s: float, hand_m: np.ndarray) -> None:
+        """Record the hand (3,) [m] at time ``t_s``; a time earlier than the last point clears the trail."""
         pts = self._points
         if pts and t_s < pts[-1][0]:
             pts.clear()
         if pts and t_s - pts[-1][0] < self.spacing_s:
             return
-        pts.append((t_s, y_m, z_m))
+        pts.append((t_s, np.array(hand_m, dtype=float)))
         while t_s - pts[0][0] > self.window_s:
             pts.popleft()
 
@@ -99,23 +134,23 @@ class Trail:
         self._points.clear()
 
     @property
-    def points_m(self) -> list[tuple[float, float]]:
-        """The kept (y, z) points, oldest first [m]."""
-        return [(y, z) for _, y, z in self._points]
+    def points_m(self) -> np.ndarray:
+        """The kept points, oldest first, (k, 3) [m]."""
+        return np.array([p for _, p in self._points]).reshape(-1, 3)
 
 
-def circle_points(circle: Circle, *, segments: int = CIRCLE_SEGMENTS) -> list[tuple[float, float]]:
-    """The closed polyline (y, z) of the target circle, segments + 1 points [m]."""
-    a = np.linspace(0.0, 2.0 * math.pi, segments + 1)
-    yc, zc = circle.center_m
-    return list(zip((yc + circle.radius_m * np.cos(a)).tolist(), (zc + circle.radius_m * np.sin(a)).tolist(),
-                    strict=True))
+def circle_points(trajectory: Trajectory, *, segments: int = CIRCLE_SEGMENTS) -> np.ndarray:
+    """The closed polyline of the target circle r_d(t) over one period, (segments + 1, 3) [m]."""
+    return trajectory.points(np.linspace(0.0, trajectory.period_s, segments + 1))
 
 
 def text_line(state: OverlayState) -> str:
-    """The overlay text, e.g. ``braced   t 1.23 s   E_sum 45.6 J   f_n 30.0 N``."""
+    """The overlay text, e.g. ``braced  t 1.23 s  E_sum 45.6 J  f_n 30.0 15.0 N`` (one f_n per brace)."""
     kind = "braced" if state.braced else "free"
-    return f"{kind}   t {state.t_s:5.2f} s   E_sum {state.energy_J:7.1f} J   f_n {state.normal_force_N:5.1f} N"
+    text = f"{kind}  t {state.t_s:.2f} s  E_sum {state.energy_J:.1f} J"
+    if len(state.normal_force_N):
+        text += "  f_n " + " ".join(f"{f:.1f}" for f in state.normal_force_N) + " N"
+    return text
 
 
 def _next_geom(scene: mujoco.MjvScene) -> mujoco.MjvGeom | None:
@@ -126,22 +161,19 @@ def _next_geom(scene: mujoco.MjvScene) -> mujoco.MjvGeom | None:
     return geom
 
 
-def _polyline(scene: mujoco.MjvScene, points_m, *, width_px: float, rgba: np.ndarray) -> None:
-    """Line segments between successive (y, z) points [m] in the plane x = 0."""
-    a, b = np.zeros(3), np.zeros(3)
+def _polyline(scene: mujoco.MjvScene, points_m: np.ndarray, *, width_px: float, rgba: np.ndarray) -> None:
+    """Line segments between successive points (k, 3) [m]."""
     line = mujoco.mjtGeom.mjGEOM_LINE
-    for (y0, z0), (y1, z1) in itertools.pairwise(points_m):
+    for a, b in itertools.pairwise(points_m):
         geom = _next_geom(scene)
         if geom is None:
             return
-        a[1], a[2], b[1], b[2] = y0, z0, y1, z1
         mujoco.mjv_initGeom(geom, line, _ZERO3, _ZERO3, _EYE, rgba)
         mujoco.mjv_connector(geom, line, width_px, a, b)
 
 
-def add_overlays(scene: mujoco.MjvScene, *, circle_m: list[tuple[float, float]], trail: Trail,
-                 state: OverlayState) -> None:
-    """Append the circle, target dot, trail and force arrow to ``scene`` (after ``mjv_updateScene``).
+def add_overlays(scene: mujoco.MjvScene, *, circle_m: np.ndarray, trail: Trail, state: OverlayState) -> None:
+    """Append the circle, target dot, trail and force arrows to ``scene`` (after ``mjv_updateScene``).
 
     Args:
         scene: The scene to draw into; geoms beyond its ``maxgeom`` are dropped.
@@ -154,41 +186,132 @@ def add_overlays(scene: mujoco.MjvScene, *, circle_m: list[tuple[float, float]],
     dot = _next_geom(scene)
     if dot is not None:
         mujoco.mjv_initGeom(dot, mujoco.mjtGeom.mjGEOM_SPHERE, np.full(3, TARGET_DOT_RADIUS_M),
-                            np.array([0.0, *state.target_m]), _EYE, CIRCLE_RGBA)
-    if state.normal_force_N > 0.0:
+                            np.asarray(state.target_m, dtype=float), _EYE, CIRCLE_RGBA)
+    for start, normal, force in zip(state.brace_m, state.brace_normal, state.normal_force_N, strict=True):
+        if not force > 0.0:
+            continue
         arrow = _next_geom(scene)
-        if arrow is not None:
-            y, z = state.elbow_m
-            tip = z + FORCE_ARROW_M_PER_N * state.normal_force_N
-            mujoco.mjv_initGeom(arrow, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), _EYE, ARROW_RGBA)
-            mjcompat.arrow_connector(arrow, radius_m=FORCE_ARROW_RADIUS_M, start=np.array([0.0, y, z]),
-                                     end=np.array([0.0, y, tip]))
+        if arrow is None:
+            return
+        mujoco.mjv_initGeom(arrow, mujoco.mjtGeom.mjGEOM_ARROW, _ZERO3, _ZERO3, _EYE, ARROW_RGBA)
+        mjcompat.arrow_connector(arrow, radius_m=FORCE_ARROW_RADIUS_M, start=start,
+                                 end=start + FORCE_ARROW_M_PER_N * force * normal)
 
 
-def add_text_label(scene: mujoco.MjvScene, *, text: str, camera_pos: np.ndarray, camera_mat: np.ndarray,
-                   fovy_deg: float, aspect: float) -> None:
-    """Place ``text`` near the top-left corner of a fixed camera's picture.
+def add_text_label(scene: mujoco.MjvScene, *, text: str, aspect: float) -> None:
+    """Place ``text`` near the top-left corner of the picture of the scene's camera.
 
-    MuJoCo draws a geom's label where the geom projects, so an invisible point geom half a
-    metre in front of the camera, towards the picture's top-left corner, carries the text.
+    MuJoCo draws a geom's label where the geom projects, so an invisible point geom just in
+    front of the camera, towards the picture's top-left corner, carries the text. The camera
+    is the one ``mjv_updateScene`` placed (fixed or free): the average of the scene's two eyes.
 
     Args:
-        scene: The scene to draw into.
-        text: The text (at most 99 characters: mjvGeom.label's size).
-        camera_pos: Camera position [m] (``data.cam_xpos[i]``).
-        camera_mat: Camera orientation, 3x3 row-major (``data.cam_xmat[i]``); columns are the
-            camera's x (right), y (up) and z (backwards) axes.
-        fovy_deg: Vertical field of view [deg].
+        scene: The scene to draw into (after ``mjv_updateScene``).
+        text: The text (cut to :data:`LABEL_MAX_CHARS`).
         aspect: Picture width / height.
     """
     geom = _next_geom(scene)
     if geom is None:
         return
-    rot = np.asarray(camera_mat).reshape(3, 3)
-    right, up, back = rot[:, 0], rot[:, 1], rot[:, 2]
-    dist = 0.5
-    half_h = dist * math.tan(math.radians(fovy_deg) / 2.0)
-    pos = np.asarray(camera_pos) - dist * back + 0.88 * half_h * up - 0.96 * half_h * aspect * right
-    mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_SPHERE, np.full(3, 1e-4), pos, _EYE,
-                        np.zeros(4, np.float32))
-    geom.label = text
+    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+    forward, up = np.asarray(cam.forward, dtype=float), np.asarray(cam.up, dtype=float)
+    right = np.cross(forward, up)
+    half_h = LABEL_DISTANCE_M * cam.frustum_top / cam.frustum_near
+    pos = (np.asarray(cam.pos, dtype=float) + LABEL_DISTANCE_M * forward + LABEL_UP_FRACTION * half_h * up
+           - LABEL_LEFT_FRACTION * half_h * aspect * right)
+    mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_SPHERE, np.full(3, 1e-4), pos, _EYE, np.zeros(4, np.float32))
+    geom.label = text[:LABEL_MAX_CHARS]
+
+
+# --- Automatic framing --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Framing:
+    """A free camera (MuJoCo's convention: it looks along
+    f = (cos el cos az, cos el sin az, sin el) at ``lookat_m`` from ``distance_m`` behind it).
+
+    Attributes:
+        lookat_m: The point looked at [m].
+        distance_m: Camera distance from it [m].
+        azimuth_deg: Azimuth of the viewing direction [deg].
+        elevation_deg: Elevation of the viewing direction [deg] (negative: looking down).
+    """
+
+    lookat_m: tuple[float, float, float]
+    distance_m: float
+    azimuth_deg: float
+    elevation_deg: float
+
+    def apply(self, cam: mujoco.MjvCamera) -> mujoco.MjvCamera:
+        """Make ``cam`` this free camera; returns it."""
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.lookat[:] = self.lookat_m
+        cam.distance, cam.azimuth, cam.elevation = self.distance_m, self.azimuth_deg, self.elevation_deg
+        return cam
+
+
+def camera_axes(azimuth_deg: float, elevation_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(forward, right, up) unit vectors of a free camera with this azimuth and elevation [deg]."""
+    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
+    forward = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    up = np.array([-math.sin(el) * math.cos(az), -math.sin(el) * math.sin(az), math.cos(el)])
+    return forward, np.cross(forward, up), up
+
+
+def _view_direction(points_m: np.ndarray, *, plane_normal: np.ndarray | None, base_m: np.ndarray
+                    ) -> tuple[float, float]:
+    """(azimuth, elevation) [deg]: the side of a planar arm, with the arm reaching to the right."""
+    reach = points_m.mean(axis=0) - base_m
+    reach[2] = 0.0
+    reach = reach / np.linalg.norm(reach) if np.linalg.norm(reach) > 0.0 else np.array([1.0, 0.0, 0.0])
+    side = np.cross([0.0, 0.0, 1.0], reach)  # looking along it, "reach" is to the right
+    if plane_normal is None:
+        az = math.degrees(math.atan2(side[1], side[0])) + OBLIQUE_AZIMUTH_OFFSET_DEG
+        return az, OBLIQUE_ELEVATION_DEG
+    f = np.asarray(plane_normal, dtype=float)
+    upright = abs(f[2]) < UPRIGHT_PLANE_MAX_NZ
+    if (upright and f @ side < 0.0) or (not upright and f[2] > 0.0):
+        f = -f
+    az = math.degrees(math.atan2(f[1], f[0])) if np.hypot(f[0], f[1]) > 0.0 else math.degrees(
+        math.atan2(side[1], side[0]))
+    el = math.degrees(math.asin(float(np.clip(f[2], -1.0, 1.0))))
+    return az, float(np.clip(el, STEEPEST_ELEVATION_DEG, SIDE_ELEVATION_DEG))
+
+
+def frame_points(points_m: np.ndarray, *, plane_normal: np.ndarray | None, base_m: np.ndarray, fovy_deg: float,
+                 aspect: float) -> Framing:
+    """A free camera that shows every point of ``points_m`` (k, 3) [m] in a perspective picture.
+
+    The view: along the normal of the arm's plane (``plane_normal``, None for a 3-D arm: an
+    oblique view), from the side where the arm reaches from ``base_m`` to the right, tilted down
+    by :data:`SIDE_ELEVATION_DEG`. It looks at the centre of the points' bounding box from the
+    smallest distance d at which each point (x right, y up, s along the view, relative to the
+    centre) satisfies FRAME_MARGIN |x| <= (d + s) tan(fovx / 2) and the same for y.
+
+    Args:
+        points_m: What must be in the picture [m].
+        plane_normal: Unit normal of the arm's plane, or None.
+        base_m: The arm's base [m].
+        fovy_deg: Vertical field of view [deg].
+        aspect: Picture width / height.
+    """
+    points_m = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    az, el = _view_direction(points_m, plane_normal=plane_normal, base_m=np.asarray(base_m, dtype=float))
+    forward, right, up = camera_axes(az, el)
+    center = 0.5 * (points_m.min(axis=0) + points_m.max(axis=0))
+    rel = points_m - center
+    tan_y = math.tan(math.radians(fovy_deg) / 2.0)
+    need = np.maximum(FRAME_MARGIN * np.abs(rel @ right) / (tan_y * aspect), FRAME_MARGIN * np.abs(rel @ up) / tan_y)
+    distance = max(MIN_DISTANCE_M, float(np.max(need - rel @ forward)))
+    return Framing(lookat_m=tuple(center.tolist()), distance_m=distance, azimuth_deg=az, elevation_deg=el)
+
+
+def frame_arm(model: mujoco.MjModel, data: mujoco.MjData, *, first_joint: str, hand_site: int, points_m: np.ndarray,
+              aspect: float) -> Framing:
+    """:func:`frame_points` for the arm posed in ``data`` (after kinematics): its base is the
+    anchor of ``first_joint``, its plane the one the hand site moves in (if planar), the field
+    of view the model's free-camera ``fovy``."""
+    base = data.xanchor[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, first_joint)]
+    return frame_points(points_m, plane_normal=site_plane_normal(model, data, hand_site), base_m=base,
+                        fovy_deg=float(model.vis.global_.fovy), aspect=aspect)

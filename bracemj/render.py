@@ -9,6 +9,13 @@ shows exactly the run whose figures ``bracemj simulate`` reports (E_sum and f_n 
 recorded values, not recomputed), physics and frame rate are independent, ``--compare`` has
 one time base for both runs, and this module holds no physics.
 
+Every panel is drawn with the braced case's model (a free run has the same joints; only
+surfaces, pads and sensors differ, and nothing is simulated while drawing), so a free panel
+shows the braced case's surfaces as translucent ghosts for reference. The camera is the
+MJCF's ``side`` camera if it has one, else (or with ``camera="auto"``) a free camera framing
+the arm's sites and bodies over the whole run and the target circle
+(:func:`bracemj.overlay.frame_points`).
+
 OpenGL: on a headless Linux box MuJoCo needs ``MUJOCO_GL=egl`` or ``osmesa``.
 :func:`gl_backend` tries the candidates (the user's ``MUJOCO_GL`` alone if set; else EGL
 then OSMesa on headless Linux) each in a fresh Python process, so a broken driver cannot
@@ -32,20 +39,22 @@ import numpy as np
 
 from bracemj import mjcompat
 from bracemj.atomic import atomic_path
+from bracemj.case import Case, paper_case
 from bracemj.errors import BracemjError
 from bracemj.model import Arm, build_model
 from bracemj.overlay import (
     TRAIL_SPACING_S,
+    Framing,
     OverlayState,
     Trail,
     add_overlays,
     add_text_label,
     circle_points,
+    frame_arm,
+    surface_normals,
     text_line,
 )
-from bracemj.scenario import Scenario
 from bracemj.simulate import Result, simulate
-from bracemj.trajectory import Circle
 
 #: Substrings of ``GL_RENDERER`` (lower case) that mark a CPU rasterizer.
 SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software")
@@ -65,6 +74,12 @@ VIDEO_QP = 20
 FFMPEG_ARGS = ("-f", "mp4", "-preset", "veryfast")
 #: Seconds a backend probe may take before it counts as failed.
 PROBE_TIMEOUT_S = 60.0
+#: The camera used when the MJCF has one of this name.
+DEFAULT_CAMERA = "side"
+#: The ``camera`` value that asks for automatic framing.
+AUTO_CAMERA = "auto"
+#: Opacity of the braced case's surfaces drawn in a free run's panel [-].
+GHOST_ALPHA = 0.3
 
 
 class RenderError(BracemjError):
@@ -209,70 +224,113 @@ def camera_names(arm: Arm) -> list[str]:
     return [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(m.ncam)]
 
 
-def camera_id(arm: Arm, name: str) -> int:
-    """Id of the camera ``name``.
+def resolve_camera(arm: Arm, name: str | None) -> int | None:
+    """Id of the camera ``name``, or None for automatic framing.
+
+    Args:
+        arm: The model drawn.
+        name: A camera of the MJCF, :data:`AUTO_CAMERA`, or None (:data:`DEFAULT_CAMERA` if the
+            MJCF has it, else automatic).
 
     Raises:
         RenderError: No such camera; the message lists the valid names.
     """
-    i = mujoco.mj_name2id(arm.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
-    if i < 0:
-        raise RenderError(f"no camera named {name!r}; valid cameras: {', '.join(camera_names(arm))}")
-    return i
+    if name == AUTO_CAMERA:
+        return None
+    i = mujoco.mj_name2id(arm.model, mujoco.mjtObj.mjOBJ_CAMERA, DEFAULT_CAMERA if name is None else name)
+    if i >= 0 or name is None:
+        return i if i >= 0 else None
+    valid = ", ".join([*camera_names(arm), AUTO_CAMERA])
+    raise RenderError(f"no camera named {name!r} in the MJCF; valid cameras: {valid}")
+
+
+def _framing(arm: Arm, case: Case, results: list[Result], steps: np.ndarray, *, aspect: float) -> Framing:
+    """The free camera that shows every site and body of every run at every frame, and the circle."""
+    m = arm.model
+    d = mujoco.MjData(m)
+    points = [circle_points(case.trajectory)]
+    for res in results:
+        for q in res.series["q_rad"][steps]:
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            points += [d.site_xpos.copy(), d.xpos[1:].copy()]
+    d.qpos[:] = results[0].series["q_rad"][0]
+    mujoco.mj_kinematics(m, d)
+    return frame_arm(m, d, first_joint=case.joints[0], hand_site=arm.hand_site, points_m=np.concatenate(points),
+                     aspect=aspect)
 
 
 class _Replay:
-    """One recorded run drawn frame by frame into its own Renderer."""
+    """One recorded run drawn frame by frame into its own Renderer.
 
-    def __init__(self, arm: Arm, result: Result, renderer: mujoco.Renderer, *, camera: int,
+    Args:
+        arm: The model drawn (the braced case's; see the module docstring).
+        result: The run.
+        renderer: Its Renderer.
+        camera: A camera id of ``arm``'s model, or the free camera.
+        quality: The preset.
+    """
+
+    def __init__(self, arm: Arm, result: Result, renderer: mujoco.Renderer, *, camera: int | Framing,
                  quality: Quality) -> None:
-        self.arm, self.result, self.renderer, self.camera = arm, result, renderer, camera
+        self.arm, self.result, self.renderer = arm, result, renderer
+        self.camera = camera if isinstance(camera, int) else camera.apply(mujoco.MjvCamera())
         self.data = mujoco.MjData(arm.model)
-        sc = result.scenario
-        self.circle_m = circle_points(Circle.from_scenario(sc))
-        self.trail = Trail(window_s=sc.period_s, spacing_s=TRAIL_SPACING_S)
+        case = result.case
+        self.circle_m = circle_points(case.trajectory)
+        self.trail = Trail(window_s=case.trajectory.period_s, spacing_s=TRAIL_SPACING_S)
         self._trail_k = 0  # next recorded step offered to the trail
+        self._braces = case.active_braces
+        # The braced case's surfaces are ghosts in a free run's panel.
+        self._ghosts = set() if case.braced else {b.surface_geom for b in arm.braces}
         s = result.series
-        self._q, self._hand, self._elbow = s["q_rad"], s["hand_m"], s["elbow_m"]
+        self._q, self._hand, self._brace = s["q_rad"], s["hand_m"], s["brace_m"]
         self._target, self._force = s["target_m"], s["normal_force_N"]
         # Energy up to the start of step k (the series holds it at each step's end).
         total = s["energy_J"].sum(axis=1)
         self._energy = np.concatenate([[0.0], total[:-1]])
-        self._h = sc.timestep_s
+        self._h = case.timestep_s
         self._trail_every = max(1, round(TRAIL_SPACING_S / self._h))
         flags = renderer.scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = quality.shadows
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = quality.reflection
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = quality.skybox
         self._aspect = renderer.width / renderer.height
-        self._fovy = float(arm.model.cam_fovy[camera])
 
-    def state(self, t_s: float) -> tuple[int, OverlayState]:
-        """The recorded step at ``t_s`` and what the overlays show there."""
-        k = min(round(t_s / self._h), len(self._q) - 1)
-        st = OverlayState(
-            t_s=k * self._h, braced=self.result.scenario.braced, target_m=tuple(self._target[k]),
-            elbow_m=tuple(self._elbow[k]), normal_force_N=float(self._force[k]), energy_J=float(self._energy[k]),
+    def state(self, k: int) -> OverlayState:
+        """What the overlays show at recorded step ``k``."""
+        brace = self._brace[k]
+        return OverlayState(
+            t_s=k * self._h, braced=self.result.case.braced, target_m=self._target[k], brace_m=brace,
+            brace_normal=surface_normals(self._braces, brace), normal_force_N=self._force[k],
+            energy_J=float(self._energy[k]),
         )
-        return k, st
 
-    def draw(self, t_s: float, out: np.ndarray) -> OverlayState:
-        """Render the frame at ``t_s`` into ``out`` (height, width, 3) uint8."""
-        k, st = self.state(t_s)
+    def _ghost(self, scene: mujoco.MjvScene) -> None:
+        geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
+        for i in range(scene.ngeom):
+            g = scene.geoms[i]
+            if g.objtype == geom_type and g.objid in self._ghosts:
+                g.rgba[3] = GHOST_ALPHA
+
+    def draw(self, k: int, out: np.ndarray) -> OverlayState:
+        """Render recorded step ``k`` into ``out`` (height, width, 3) uint8."""
+        st = self.state(k)
         m, d = self.arm.model, self.data
         d.qpos[:] = self._q[k]
         mujoco.mj_forward(m, d)
         # The trail takes the recorded hand every TRAIL_SPACING_S up to this frame, whatever the frame rate.
         i = self._trail_k
         while i <= k:
-            self.trail.add(i * self._h, *self._hand[i])
+            self.trail.add(i * self._h, self._hand[i])
             i += self._trail_every
         self._trail_k = i
         r = self.renderer
         r.update_scene(d, camera=self.camera)
+        if self._ghosts:
+            self._ghost(r.scene)
         add_overlays(r.scene, circle_m=self.circle_m, trail=self.trail, state=st)
-        add_text_label(r.scene, text=text_line(st), camera_pos=d.cam_xpos[self.camera],
-                       camera_mat=d.cam_xmat[self.camera], fovy_deg=self._fovy, aspect=self._aspect)
+        add_text_label(r.scene, text=text_line(st), aspect=self._aspect)
         r.render(out=out)
         return st
 
@@ -289,9 +347,12 @@ class RenderReport:
         fps: Frame rate [1/s].
         backend: The OpenGL backend used.
         quality: The quality preset used.
+        camera: The MJCF camera's name, or :data:`AUTO_CAMERA`.
+        framing: The free camera when ``camera`` is automatic, else None.
         results: The simulated runs, one per panel (braced first with ``compare``).
         frame_times_s: (frames,) time shown by each frame [s].
-        normal_force_N: (frames, panels) normal force drawn by each frame's arrow [N].
+        normal_force_N: Per panel, (frames, p) normal force drawn by each frame's arrows [N]
+            (p = 0 for a free run).
         simulate_s: Wall time of the simulations [s].
         render_s: Wall time of drawing and encoding the frames [s].
     """
@@ -303,9 +364,11 @@ class RenderReport:
     fps: float
     backend: GLBackend
     quality: Quality
+    camera: str
+    framing: Framing | None
     results: tuple[Result, ...]
     frame_times_s: np.ndarray
-    normal_force_N: np.ndarray
+    normal_force_N: tuple[np.ndarray, ...]
     simulate_s: float
     render_s: float
 
@@ -336,28 +399,29 @@ def _write_png(path: Path, image: np.ndarray) -> None:
 
 
 def render(
-    scenario: Scenario | None = None,
+    case: Case | None = None,
     *,
     out: str | os.PathLike[str],
     fps: float = 30.0,
     width: int = 640,
     height: int = 480,
-    camera: str = "side",
+    camera: str | None = None,
     compare: bool = False,
     frames_dir: str | os.PathLike[str] | None = None,
     quality: str = "auto",
 ) -> RenderReport:
-    """Simulate ``scenario`` and write its video.
+    """Simulate ``case`` and write its video.
 
     Args:
-        scenario: What to run (default: the paper's braced case); its duration is the clip's.
+        case: What to run (default: the paper's braced case); its duration is the clip's.
         out: The ``.mp4`` to write (atomically: a reader never sees a partial file).
         fps: Frame rate [1/s]; frames show t = j / fps, j = 0 .. frame_count - 1.
         width: Width of one panel [px], even.
         height: Height [px], even.
-        camera: A camera of ``mjcf/scene.xml`` (``side``, ``oblique``).
-        compare: Two panels side by side, the scenario braced (left) and free (right), on
-            one time base; the video is then ``2 * width`` wide.
+        camera: A camera of the case's MJCF, :data:`AUTO_CAMERA` (frame the arm and the circle),
+            or None: :data:`DEFAULT_CAMERA` if the MJCF has it, else automatic.
+        compare: Two panels side by side, the case braced (left) and free (right), on one time
+            base; the video is then ``2 * width`` wide.
         frames_dir: Also write every frame as ``frame_00000.png``, ... into this folder.
         quality: A key of :data:`QUALITIES` or ``auto``.
 
@@ -365,18 +429,22 @@ def render(
         The :class:`RenderReport`.
 
     Raises:
-        RenderError: Bad option, unknown camera (nothing is simulated or written), or no
-            working OpenGL.
+        RenderError: Bad option, unknown camera, ``compare`` for a case without braces
+            (nothing is simulated or written), or no working OpenGL.
+        CaseError, ModelError: The case's model cannot be built.
         SimulationDiverged: A run diverged.
     """
     import mediapy
 
-    scenario = Scenario() if scenario is None else scenario
+    case = paper_case() if case is None else case
     out = Path(out)
     _check_options(out=out, fps=fps, width=width, height=height, quality=quality)
-    scenarios = [scenario.replace(braced=True), scenario.replace(braced=False)] if compare else [scenario]
-    arms = [build_model(sc) for sc in scenarios]
-    cam = camera_id(arms[0], camera)
+    if compare and not case.braces:
+        raise RenderError(f"--compare shows the case braced and free, but case {case.name!r} has no braces")
+    cases = [case.replace(braced=True), case.replace(braced=False)] if compare else [case]
+    arms = [build_model(c) for c in cases]
+    drawn = arms[0] if cases[0].braced or not case.braces else build_model(case.replace(braced=True))
+    cam = resolve_camera(drawn, camera)
     folders = [out.parent] + ([] if frames_dir is None else [Path(frames_dir)])
     for folder in folders:
         try:
@@ -388,35 +456,37 @@ def render(
     configure_ffmpeg()
 
     t0 = time.perf_counter()
-    results = [simulate(sc, arm=arm) for sc, arm in zip(scenarios, arms, strict=True)]
+    results = [simulate(c, arm=arm) for c, arm in zip(cases, arms, strict=True)]
     t1 = time.perf_counter()
 
-    n = frame_count(scenario.duration_s, fps)
+    n = frame_count(case.duration_s, fps)
     times = np.arange(n) / fps
-    forces = np.zeros((n, len(arms)))
-    frame = np.empty((height, width * len(arms), 3), np.uint8)
-    panels = [np.empty((height, width, 3), np.uint8) for _ in arms]
-    for arm in arms:
-        mjcompat.prepare_offscreen(arm.model, width=width, height=height, samples=preset.samples)
+    # Frame j shows recorded step round(t_j / h) (the last step at most).
+    steps = np.minimum(np.round(times / case.timestep_s).astype(int), case.steps - 1)
+    framing = None if cam is not None else _framing(drawn, case, results, steps, aspect=width / height)
+    forces = [np.zeros((n, res.series["normal_force_N"].shape[1])) for res in results]
+    frame = np.empty((height, width * len(results), 3), np.uint8)
+    panels = [np.empty((height, width, 3), np.uint8) for _ in results]
+    mjcompat.prepare_offscreen(drawn.model, width=width, height=height, samples=preset.samples)
     with contextlib.ExitStack() as stack:
         replays = [
-            _Replay(arm, res, stack.enter_context(mujoco.Renderer(arm.model, height, width, font_scale=TEXT_FONT)),
-                    camera=cam, quality=preset)
-            for arm, res in zip(arms, results, strict=True)
+            _Replay(drawn, res, stack.enter_context(mujoco.Renderer(drawn.model, height, width, font_scale=TEXT_FONT)),
+                    camera=framing if cam is None else cam, quality=preset)
+            for res in results
         ]
         tmp = stack.enter_context(atomic_path(out))
-        writer = stack.enter_context(mediapy.VideoWriter(tmp, shape=(height, width * len(arms)), fps=fps,
+        writer = stack.enter_context(mediapy.VideoWriter(tmp, shape=(height, width * len(results)), fps=fps,
                                                          codec="h264", qp=VIDEO_QP, ffmpeg_args=FFMPEG_ARGS))
-        for j, t in enumerate(times):
+        for j, k in enumerate(steps):
             for i, (rep, panel) in enumerate(zip(replays, panels, strict=True)):
-                forces[j, i] = rep.draw(float(t), panel).normal_force_N
+                forces[i][j] = rep.draw(int(k), panel).normal_force_N
                 frame[:, i * width:(i + 1) * width] = panel
             writer.add_image(frame)
             if frames_dir is not None:
                 _write_png(folders[1] / f"frame_{j:05d}.png", frame)
     t2 = time.perf_counter()
     return RenderReport(
-        path=out, frames=n, width=width * len(arms), height=height, fps=fps, backend=backend, quality=preset,
-        results=tuple(results), frame_times_s=times, normal_force_N=forces, simulate_s=t1 - t0, render_s=t2 - t1,
+        path=out, frames=n, width=width * len(results), height=height, fps=fps, backend=backend, quality=preset,
+        camera=AUTO_CAMERA if cam is None else camera_names(drawn)[cam], framing=framing, results=tuple(results),
+        frame_times_s=times, normal_force_N=tuple(forces), simulate_s=t1 - t0, render_s=t2 - t1,
     )
-

@@ -24,6 +24,10 @@ import numpy as np
 
 from bracemj.surfaces import Surface, perpendicular
 
+#: An eigenvalue of R R^T below this fraction of the largest belongs to a row that is a
+#: combination of the others (round-off level of products of O(1) Jacobian entries).
+PROJECTOR_RTOL = 1e-10
+
 
 class Task(Protocol):
     """What the controller asks of a task that is not linear."""
@@ -152,7 +156,9 @@ class PostureTask:
     """Joint PD toward ``qref_rad`` in the null space of the rows of the tasks before it.
 
     .. math::
-        \\tau_p = (I - R^T (R R^T)^{-1} R)\\,(K_p (q_{ref} - q) - K_d \\dot q).
+        \\tau_p = (I - R^+ R)\\,(K_p (q_{ref} - q) - K_d \\dot q),
+
+    with R^+ the pseudo-inverse over the rows' span (see :data:`PROJECTOR_RTOL`).
 
     Attributes:
         qref_rad: (n, nv) [rad].
@@ -169,8 +175,14 @@ class PostureTask:
         """(identity rows, tau_p): rows^T e = tau_p."""
         raw = (self.kp_Nm_per_rad[:, None] * (self.qref_rad - state.qpos)
                - self.kd_Nms_per_rad[:, None] * state.qvel)
+        # The projector onto the rows' span through the eigenvectors of R R^T: rows that are
+        # combinations of others (rank(R) < k, e.g. a brace whose tangent moves the hand) add nothing.
         r = prior_rows
-        x = np.linalg.solve(np.matmul(r, np.swapaxes(r, -1, -2)), np.matmul(r, raw[:, :, None]))
-        projected = raw - np.matmul(np.swapaxes(r, -1, -2), x)[..., 0]
+        rt = np.swapaxes(r, -1, -2)
+        w, v = np.linalg.eigh(np.matmul(r, rt))
+        keep = w > PROJECTOR_RTOL * w[:, -1:]
+        inv = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
+        y = np.matmul(np.swapaxes(v, -1, -2), np.matmul(r, raw[:, :, None]))[..., 0] * inv
+        projected = raw - np.matmul(rt, np.matmul(v, y[:, :, None]))[..., 0]
         nv = raw.shape[1]
         return np.broadcast_to(np.eye(nv), (raw.shape[0], nv, nv)), projected

@@ -1,12 +1,13 @@
 """The live viewer: the closed loop in real time in ``mujoco.viewer.launch_passive``.
 
-The controller steps in this thread for the scenario's duration (then the picture holds
-until a reset), paced by the wall clock (simulated time follows real
-time; when a frame's steps cannot keep up, the viewer slows down rather than piling up a
-backlog). The overlays are the video's (:mod:`bracemj.overlay`), drawn into the viewer's
-``user_scn``. Keys: Space pauses and resumes, F8 resets to the initial posture, F9 toggles
-bracing (the braced law and the table's collisions, :meth:`bracemj.loop.ClosedLoop.set_braced`).
-MuJoCo's viewer binds every letter key to a visualisation toggle, hence the function keys.
+The controller steps in this thread for the case's duration (then the picture holds until a
+reset), paced by the wall clock (simulated time follows real time; when a frame's steps cannot
+keep up, the viewer slows down rather than piling up a backlog). The overlays are the video's
+(:mod:`bracemj.overlay`), drawn into the viewer's ``user_scn``; the free camera starts framed
+on the arm and the target circle (:func:`bracemj.overlay.frame_points`). Keys: Space pauses
+and resumes, F8 resets to the initial posture, F9 toggles bracing (the braced law and the
+surfaces' collisions, :meth:`bracemj.loop.ClosedLoop.set_braced`). MuJoCo's viewer binds
+every letter key to a visualisation toggle, hence the function keys.
 
 On macOS the passive viewer needs the ``mjpython`` launcher: ``mjpython -m bracemj view``.
 """
@@ -25,14 +26,23 @@ import mujoco
 import numpy as np
 
 from bracemj import mjcompat
+from bracemj.case import Case, paper_case
 from bracemj.energy import step_energy
 from bracemj.errors import BracemjError
 from bracemj.loop import ClosedLoop
 from bracemj.model import build_model
-from bracemj.overlay import TRAIL_SPACING_S, OverlayState, Trail, add_overlays, circle_points, text_line
-from bracemj.scenario import Scenario
+from bracemj.overlay import (
+    TRAIL_SPACING_S,
+    Framing,
+    OverlayState,
+    Trail,
+    add_overlays,
+    circle_points,
+    frame_arm,
+    surface_normals,
+    text_line,
+)
 from bracemj.simulate import CHECK_EVERY_STEPS
-from bracemj.trajectory import Circle
 
 #: GLFW key codes of the viewer's controls (Space, F8, F9).
 KEY_PAUSE, KEY_RESET, KEY_TOGGLE_BRACE = 32, 297, 298
@@ -40,6 +50,8 @@ KEY_PAUSE, KEY_RESET, KEY_TOGGLE_BRACE = 32, 297, 298
 FRAME_S = 1.0 / 60.0
 #: Largest backlog of simulated time caught up in one frame [s]; beyond it the clock is re-anchored.
 MAX_LAG_S = 0.1
+#: Window aspect (width / height) the starting camera is framed for.
+VIEW_ASPECT = 4.0 / 3.0
 
 
 class ViewerError(BracemjError):
@@ -64,31 +76,37 @@ class ViewSummary:
 class LiveRun:
     """The closed loop with the running energy and the overlay state, one step at a time.
 
-    The model always has the table, so bracing can be toggled live; a free scenario starts
-    with the table's collisions off.
+    The model always has the case's surfaces, so bracing can be toggled live; a free case
+    starts with their collisions off. The model is this run's own (compiled here), so the
+    toggle never reaches another run's model.
 
     Args:
-        scenario: What to run.
+        case: What to run.
     """
 
-    def __init__(self, scenario: Scenario) -> None:
-        arm = build_model(scenario.replace(braced=True))
-        self.loop = ClosedLoop(arm, scenario)
-        self.loop.set_braced(scenario.braced)
-        self.braced = scenario.braced
-        self.circle_m = circle_points(Circle.from_scenario(scenario))
-        self.trail = Trail(window_s=scenario.period_s, spacing_s=TRAIL_SPACING_S)
+    def __init__(self, case: Case) -> None:
+        braced_case = case.replace(braced=True) if case.braces else case
+        arm = build_model(braced_case)
+        self.case = case
+        self.loop = ClosedLoop(arm, braced_case)
+        self.loop.set_braced(case.braced)
+        self.circle_m = circle_points(case.trajectory)
+        self.trail = Trail(window_s=case.trajectory.period_s, spacing_s=TRAIL_SPACING_S)
         self.energy_J = 0.0
         self.steps = 0
-        self._contact = arm.sensor_slices["elbow_contact"]
         self._consts = dict(resistance_ohm=arm.resistance_ohm, inductance_H=arm.inductance_H,
                             motorconst_Nm_per_A=arm.motorconst_Nm_per_A, gear=arm.gear,
-                            timestep_s=scenario.timestep_s)
+                            timestep_s=case.timestep_s)
 
     @property
     def data(self) -> mujoco.MjData:
         """The MjData being stepped."""
         return self.loop.data
+
+    @property
+    def braced(self) -> bool:
+        """Whether the force law (and the surfaces' collisions) are on."""
+        return self.loop.controller.braced
 
     def step(self) -> None:
         """One controlled physics step, adding its motor energy (exact, :mod:`bracemj.energy`)."""
@@ -108,21 +126,27 @@ class LiveRun:
         self.trail.clear()
 
     def toggle_bracing(self) -> None:
-        """Switch between the braced law (table on) and the free arm (table's collisions off)."""
-        self.braced = not self.braced
-        self.loop.set_braced(self.braced)
+        """Switch between the braced law (surfaces on) and the free arm (surfaces' collisions off);
+        nothing happens for a case without braces."""
+        self.loop.set_braced(not self.braced)
+
+    def framing(self) -> Framing:
+        """A free camera on the arm at its current posture and the target circle."""
+        d = self.loop.data
+        return frame_arm(self.loop.arm.model, d, first_joint=self.case.joints[0], hand_site=self.loop.arm.hand_site,
+                         points_m=np.concatenate([self.circle_m, d.site_xpos, d.xpos[1:]]), aspect=VIEW_ASPECT)
 
     def state(self) -> OverlayState:
         """What the overlays show now (and the trail gets the hand's position)."""
         d, arm = self.loop.data, self.loop.arm
-        found, force = d.sensordata[self._contact][:2]
-        hand = d.site_xpos[arm.hand_site]
-        elbow = d.site_xpos[arm.elbow_site]
-        self.trail.add(float(d.time), float(hand[1]), float(hand[2]))
-        target = self.loop.target or self.loop.circle.at(float(d.time))
-        return OverlayState(t_s=float(d.time), braced=self.braced, target_m=(target[0], target[1]),
-                            elbow_m=(float(elbow[1]), float(elbow[2])),
-                            normal_force_N=float(force) if found > 0 else 0.0, energy_J=self.energy_J)
+        t = float(d.time)
+        self.trail.add(t, d.site_xpos[arm.hand_site])
+        brace = d.site_xpos[[b.site for b in arm.braces]].reshape(-1, 3)
+        sensors = np.array([d.sensordata[b.contact][:2] for b in arm.braces]).reshape(-1, 2)
+        force = np.where(sensors[:, 0] > 0, sensors[:, 1], 0.0) if self.braced else np.zeros(len(sensors))
+        return OverlayState(t_s=t, braced=self.braced, target_m=self.case.trajectory.points(np.array(t)),
+                            brace_m=brace, brace_normal=surface_normals(self.case.braces, brace),
+                            normal_force_N=force, energy_J=self.energy_J)
 
 
 class _Keys:
@@ -162,11 +186,11 @@ def _open_display() -> None:
                           "check the display, or use 'bracemj render --out FILE.mp4'")
 
 
-def view(scenario: Scenario | None = None, *, wall_time_s: float | None = None) -> ViewSummary:
-    """Run ``scenario`` live in MuJoCo's passive viewer until the window closes.
+def view(case: Case | None = None, *, wall_time_s: float | None = None) -> ViewSummary:
+    """Run ``case`` live in MuJoCo's passive viewer until the window closes.
 
     Args:
-        scenario: What to run (default: the paper's braced case); after its duration of
+        case: What to run (default: the paper's braced case); after its duration of
             simulated time the picture holds until a reset (F8) or the window closes.
         wall_time_s: Close the window after this much wall time [s] (None: when the user
             closes it).
@@ -176,16 +200,17 @@ def view(scenario: Scenario | None = None, *, wall_time_s: float | None = None) 
 
     Raises:
         ViewerError: No display or GLFW here, or macOS without ``mjpython``.
+        CaseError, ModelError: The case's model cannot be built.
         SimulationDiverged: MuJoCo raised a warning while stepping.
     """
-    scenario = Scenario() if scenario is None else scenario
+    case = paper_case() if case is None else case
     if wall_time_s is not None and not wall_time_s > 0:
         raise ViewerError(f"--wall-time must be > 0 seconds, got {wall_time_s!r}")
     _open_display()
-    run = LiveRun(scenario)
+    run = LiveRun(case)
     keys = _Keys()
     m, d = run.loop.arm.model, run.data
-    h = scenario.timestep_s
+    h = case.timestep_s
     paused = False
     with contextlib.ExitStack() as stack:
         try:
@@ -194,8 +219,7 @@ def view(scenario: Scenario | None = None, *, wall_time_s: float | None = None) 
             if "mjpython" not in str(exc):
                 raise
             raise ViewerError("on macOS the viewer needs the mjpython launcher: 'mjpython -m bracemj view'") from None
-        handle.cam.lookat[:] = (0.0, 0.6, 0.35)
-        handle.cam.distance, handle.cam.azimuth, handle.cam.elevation = 2.6, 180.0, -5.0
+        run.framing().apply(handle.cam)
         opened = anchor_wall = time.perf_counter()
         anchor_sim = d.time
         while handle.is_running():
@@ -211,11 +235,11 @@ def view(scenario: Scenario | None = None, *, wall_time_s: float | None = None) 
                     else:
                         run.toggle_bracing()
                     anchor_wall, anchor_sim = now, d.time
-                ended = d.time + 0.5 * h >= scenario.duration_s
+                ended = d.time + 0.5 * h >= case.duration_s
                 if not (paused or ended):
                     target = anchor_sim + (now - anchor_wall)
                     limit = d.time + MAX_LAG_S
-                    while d.time + 0.5 * h < min(target, limit, scenario.duration_s):
+                    while d.time + 0.5 * h < min(target, limit, case.duration_s):
                         run.step()
                     if target > limit:  # cannot keep up: slow down instead of building a backlog
                         anchor_wall, anchor_sim = now, d.time

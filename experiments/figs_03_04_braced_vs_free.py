@@ -19,7 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from bracemj import Scenario, simulate
+from bracemj import paper_case, simulate
 from bracemj.atomic import atomic_path, atomic_write_text
 
 PAPER_ENERGY_RATIO = 10.0  # "energy consumption reduced by 1/10" (Sec. 4.1)
@@ -27,23 +27,24 @@ PAPER_HAND_ERROR_M = 0.019  # Fig. 6 bound after 3 s (Sec. 4.2)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--out", type=Path, default=Path("experiments/out/figs_03_04"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
 
-    runs = {"braced": simulate(Scenario()), "free": simulate(Scenario(braced=False))}
+    case = paper_case()
+    runs = {"braced": simulate(case), "free": simulate(case.replace(braced=False))}
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
     ref = runs["braced"].series
-    axes[0].plot(ref["t_s"], ref["target_m"][:, 0], "k--", lw=1, label="target")
-    axes[1].plot(ref["t_s"], ref["target_m"][:, 1], "k--", lw=1, label="target")
-    axes[2].plot(ref["target_m"][:, 0], ref["target_m"][:, 1], "k--", lw=1, label="target")
+    axes[0].plot(ref["t_s"], ref["target_m"][:, 1], "k--", lw=1, label="target")
+    axes[1].plot(ref["t_s"], ref["target_m"][:, 2], "k--", lw=1, label="target")
+    axes[2].plot(ref["target_m"][:, 1], ref["target_m"][:, 2], "k--", lw=1, label="target")
     for name, r in runs.items():
         s = r.series
-        axes[0].plot(s["t_s"], s["hand_m"][:, 0], label=name)
-        axes[1].plot(s["t_s"], s["hand_m"][:, 1], label=name)
-        axes[2].plot(s["hand_m"][:, 0], s["hand_m"][:, 1], label=name)
+        axes[0].plot(s["t_s"], s["hand_m"][:, 1], label=name)
+        axes[1].plot(s["t_s"], s["hand_m"][:, 2], label=name)
+        axes[2].plot(s["hand_m"][:, 1], s["hand_m"][:, 2], label=name)
     axes[0].set(xlabel="t [s]", ylabel="hand y [m]", title="Fig. 3: hand y(t)")
     axes[1].set(xlabel="t [s]", ylabel="hand z [m]", title="Fig. 3: hand z(t)")
     axes[2].set(xlabel="y [m]", ylabel="z [m]", title="hand path", aspect="equal")
@@ -66,7 +67,7 @@ def main() -> None:
         fig.savefig(tmp, format="png", dpi=120)
     plt.close(fig)
 
-    b, f = runs["braced"].summary, runs["free"].summary
+    b, f = runs["braced"].summary.to_dict(), runs["free"].summary.to_dict()
     ratio = f["energy_J"] / b["energy_J"]
     report = {
         "energy_J": {"braced": b["energy_J"], "free": f["energy_J"]},

@@ -3,204 +3,384 @@
 from __future__ import annotations
 
 import dataclasses
-import hashlib
+import math
 import warnings
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
 from bracemj import mjcompat
-from bracemj.batch import MODEL_FIELDS, ancestor_dofs, planar_jacobians, run_batch
-from bracemj.errors import ContactLostWarning, SimulationDiverged
-from bracemj.model import build_model
-from bracemj.scenario import Scenario
+from bracemj.batch import (
+    RANK_LOST_CAUSE,
+    ModelCache,
+    cache_key,
+    dof_chains,
+    run_batch,
+    site_jacobians,
+    solve_mass_rows,
+    tree_roots,
+)
+from bracemj.case import CONTROLLERS, PAPER_MOTOR, Brace, Case, Motor, Posture, Trajectory, paper_case
+from bracemj.errors import ContactLostWarning, ControllabilityLost, ModelError, SimulationDiverged
+from bracemj.model import build_model, mjcf_dir, model_key
 from bracemj.simulate import simulate
+from bracemj.surfaces import Plane
 
 #: Double-precision unit roundoff.
 EPS = np.finfo(float).eps
-#: Longest lever arm of the arm (base to hand) [m]; the scale of positions and Jacobians.
-REACH_M = 2.0
+#: Bound on every site's distance from its tree's centre of mass in the arms below [m] (the
+#: longest arm, six_link.xml, reaches 2.2 m); the scale of positions and Jacobians.
+REACH_M = 2.5
+#: Joint speeds of the random states are drawn from [-QDOT_MAX, QDOT_MAX] [rad/s or m/s].
+QDOT_MAX = 2.0
+DATA = Path(__file__).resolve().parent / "data"
+TABLE = Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+
+#: A 3-D arm with non-parallel hinge axes, two joints on one body, a slide joint, a body
+#: without joints in the chain, a second tree and a site on the world body.
+ARM_3D = """
+<mujoco model="arm3d">
+  <worldbody>
+    <site name="world_site" pos="0.1 0.2 0.3"/>
+    <body name="base" pos="0.1 -0.2 0.05" quat="0.9 0.1 0.3 0.2">
+      <joint name="yaw" type="hinge" axis="0 0 1"/>
+      <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.03" mass="1.2"/>
+      <body name="upper" pos="0 0 0.3" euler="0.3 0.2 0.1">
+        <joint name="pitch" type="hinge" axis="0 1 0" pos="0 0 0.02"/>
+        <joint name="roll" type="hinge" axis="1 0.5 0.2"/>
+        <geom type="capsule" fromto="0 0 0 0.4 0 0" size="0.025" mass="0.9"/>
+        <body name="bracket" pos="0.4 0 0" euler="0 0.4 0">
+          <geom type="box" size="0.02 0.02 0.02" mass="0.1"/>
+          <site name="bracket_site" pos="0.01 0.02 -0.03"/>
+          <body name="fore" pos="0.05 0 0">
+            <joint name="extend" type="slide" axis="1 0 0"/>
+            <joint name="twist" type="hinge" axis="0.2 0.3 1"/>
+            <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.02" mass="0.5"/>
+            <site name="tool" pos="0.3 0.05 0.01"/>
+          </body>
+        </body>
+      </body>
+    </body>
+    <body name="second" pos="-0.5 0.3 0">
+      <joint name="other" type="hinge" axis="0.3 -1 0.2"/>
+      <geom type="capsule" fromto="0 0 0 0 0.3 0.2" size="0.02" mass="0.4"/>
+      <site name="other_tip" pos="0 0.3 0.2"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
 
 
-def _random_states(model: mujoco.MjModel, count: int, seed: int):
+def _arm_model(name: str) -> mujoco.MjModel:
+    if name == "paper":
+        return build_model(paper_case().replace(load_kg=0.4)).model   # with the hand load's joint-less body
+    if name == "six_link":
+        return mujoco.MjModel.from_xml_path(str(mjcf_dir() / "six_link.xml"))
+    if name == "user_arm":
+        return mujoco.MjModel.from_xml_path(str(DATA / "user_arm.xml"))
+    return mujoco.MjModel.from_xml_string(ARM_3D)
+
+
+def _random_states(model: mujoco.MjModel, count: int, seed: int) -> list[mujoco.MjData]:
     """MjData at random postures and velocities, forwarded (positions, velocities, M)."""
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(count):
         d = mujoco.MjData(model)
         d.qpos[:] = rng.uniform(-np.pi, np.pi, model.nq)
-        d.qvel[:] = rng.uniform(-2.0, 2.0, model.nv)
+        d.qvel[:] = rng.uniform(-QDOT_MAX, QDOT_MAX, model.nv)
         mujoco.mj_forward(model, d)
         out.append(d)
     return out
 
 
-def _planar(model, datas, site):
-    moves = ancestor_dofs(model, int(model.site_bodyid[site]))
-    return planar_jacobians(
-        anchors_m=np.stack([d.xanchor for d in datas]),
-        point_m=np.stack([d.site_xpos[site] for d in datas]),
-        qvel_rad_per_s=np.stack([d.qvel for d in datas]),
-        moves=moves,
-    )
+def _stacked(datas: list[mujoco.MjData], name: str) -> np.ndarray:
+    return np.stack([getattr(d, name) for d in datas])
+
+
+@pytest.mark.parametrize("arm", ["paper", "six_link", "user_arm", "arm_3d"])
+def test_site_jacobians_equal_mujoco(arm):
+    """J and J̇ q̇ of every site from the com-based quantities equal mj_jacSite and
+    mj_jacDot q̇, on planar arms about x and y and a 3-D tree with slides and joint-less bodies.
+
+    J_i = v_i + w_i x o is a product difference and a sum of terms <= REACH_M (a few roundings
+    of REACH_M); J̇ q̇ sums nv terms of size <= (sum |q̇|)^2 REACH_M, each with a few roundings.
+    """
+    m = _arm_model(arm)
+    datas = _random_states(m, 12, seed=1)
+    sites = list(range(m.nsite))
+    jac, jdot_qvel = site_jacobians(
+        dof_chains(m, sites), cdof=_stacked(datas, "cdof"), cdof_dot=_stacked(datas, "cdof_dot"),
+        tree_com=_stacked(datas, "subtree_com")[:, tree_roots(m, sites)], site_pos=_stacked(datas, "site_xpos"),
+        qvel=_stacked(datas, "qvel"))
+    speed = m.nv * QDOT_MAX
+    tol_jac = 8 * EPS * REACH_M
+    tol_jdot = 16 * m.nv * EPS * speed**2 * REACH_M
+    for k, d in enumerate(datas):
+        for s in sites:
+            ref = np.zeros((3, m.nv))
+            ref_dot = np.zeros((3, m.nv))
+            mujoco.mj_jacSite(m, d, ref, None, s)
+            mujoco.mj_jacDot(m, d, ref_dot, None, d.site_xpos[s], m.site_bodyid[s])
+            np.testing.assert_allclose(jac[k, s], ref, rtol=0, atol=tol_jac)
+            np.testing.assert_allclose(jdot_qvel[k, s], ref_dot @ d.qvel, rtol=0, atol=tol_jdot)
+    assert tol_jdot < 1e-11
+
+
+@pytest.mark.parametrize("joint", ["free", "ball"])
+def test_dof_chains_refuse_quaternion_joints(joint):
+    """A ball or free joint's J̇ is not in cdof_dot: the engine says so instead of running."""
+    m = mujoco.MjModel.from_xml_string(
+        f'<mujoco><worldbody><body><joint type="{joint}"/><geom size="0.1" mass="1"/><site name="s"/></body>'
+        "</worldbody></mujoco>")
+    with pytest.raises(ModelError, match=f"{joint} joints"):
+        dof_chains(m, [0])
+
+
+@pytest.mark.parametrize("arm", ["paper", "six_link"])
+def test_solve_mass_rows_equals_mj_solveM(arm):
+    """k rows per run through the batched LD solve equal mj_solveM, and M x = rhs holds, to
+    roundoff times cond(M)."""
+    m = _arm_model(arm)
+    datas = _random_states(m, 8, seed=3)
+    rhs = np.random.default_rng(4).normal(size=(len(datas), 3, m.nv))
+    x = solve_mass_rows(mjcompat.mass_ld_solver(m), _stacked(datas, "qLD"), _stacked(datas, "qLDiagInv"), rhs)
+    for k, d in enumerate(datas):
+        ref = np.zeros((3, m.nv))
+        mujoco.mj_solveM(m, d, ref, rhs[k].copy())
+        full = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, full)
+        tol = 10 * m.nv * np.linalg.cond(full) * EPS
+        np.testing.assert_allclose(x[k], ref, rtol=0, atol=tol * np.abs(ref).max())
+        np.testing.assert_allclose(x[k] @ full, rhs[k], rtol=0, atol=tol * np.abs(rhs[k]).max())
 
 
 @pytest.fixture(scope="module")
-def arm():
-    return build_model(Scenario(load_kg=0.4))
+def extended_scene(tmp_path_factory) -> Path:
+    """The paper's scene with more sites (``elbow_twin`` on the elbow, ``base`` on joint 1's
+    axis) and a static body ``crate`` that a case may remove."""
+    spec = mujoco.MjSpec.from_file(str(mjcf_dir() / "scene.xml"))
+    spec.body("link2").add_site(name="elbow_twin", pos=[0.0, 0.5, 0.0])
+    spec.body("link1").add_site(name="base", pos=[0.0, 0.0, 0.0])
+    crate = spec.worldbody.add_body(name="crate", pos=[3.0, 0.0, 0.0])
+    crate.add_geom(size=[0.1, 0.0, 0.0], contype=0, conaffinity=0)
+    path = tmp_path_factory.mktemp("scene") / "extended.xml"
+    path.write_text(spec.to_xml())
+    return path
 
 
-@pytest.mark.parametrize("site_name", ["elbow", "hand"])
-def test_planar_jacobians_equal_mujoco(arm, site_name):
-    """J and Jdot from anchors equal mj_jacSite / mj_jacDot to rounding (sums of <= 2 nv terms
-    of size <= REACH_M, times |qdot| <= 2 rad/s for Jdot)."""
-    m = arm.model
-    site = arm.elbow_site if site_name == "elbow" else arm.hand_site
-    datas = _random_states(m, 20, seed=1)
-    jac, jacdot = _planar(m, datas, site)
-    tol = 4 * m.nv * REACH_M * 2.0 * EPS * 10
-    for k, d in enumerate(datas):
-        ref = np.zeros((3, m.nv))
-        ref_dot = np.zeros((3, m.nv))
-        mujoco.mj_jacSite(m, d, ref, None, site)
-        mujoco.mj_jacDot(m, d, ref_dot, None, d.site_xpos[site], m.site_bodyid[site])
-        np.testing.assert_allclose(jac[k], ref, rtol=0, atol=tol)
-        np.testing.assert_allclose(jacdot[k], ref_dot, rtol=0, atol=tol)
+def _perturbations(base: Case) -> dict[str, Case]:
+    """One changed value per field of a case and of its parts (a path name -> the case)."""
+    lifted = Plane((0.0, 0.0, 0.01), (0.0, 0.0, 1.0))
+    mjcf = Path(base.mjcf)
+    out = {
+        "name": base.replace(name="other"),
+        "mjcf": base.replace(mjcf=mjcf.name, base_dir=mjcf.parent),   # the same file, spelled relative
+        "remove_bodies": base.replace(remove_bodies=("crate",)),
+        "hand": base.replace(hand="elbow"),
+        "duration_s": base.replace(duration_s=2.0),
+        "braced": base.replace(braced=False),
+        "load_kg": base.replace(load_kg=0.4),
+        "timestep_s": base.replace(timestep_s=0.002),
+        "hand0_m": base.replace(hand0_m=(0.0, 0.9, 0.6)),
+        "q0_rad": base.replace(q0_rad=(1.1, -2.3, 2.7, -1.6)),
+        "motors": base.replace(motors=(PAPER_MOTOR,) * 4),                # the same motor, once per joint
+        "reducer_friction_side": base.replace(reducer_friction_side="joint"),
+        "gravity_m_per_s2": base.replace(gravity_m_per_s2=(0.0, 0.0, -9.8)),
+        "pad_radius_m": base.replace(pad_radius_m=0.006),
+        "base_dir": base.replace(base_dir=Path("/tmp")),                  # unused by an absolute mjcf
+        "trajectory.center_m": base.replace_trajectory(center_m=(0.0, 0.8, 0.5)),
+        "trajectory.center_m along the table's normal": base.replace_trajectory(center_m=(0.0, 0.9, 0.7)),
+        "trajectory.radius_m": base.replace_trajectory(radius_m=0.15),
+        "trajectory.period_s": base.replace_trajectory(period_s=8.0),
+        "trajectory.normal": base.replace_trajectory(normal=(0.99, 0.1, 0.0)),
+        "trajectory.kp_N_per_m": base.replace_trajectory(kp_N_per_m=200.0),
+        "trajectory.kd_Ns_per_m": base.replace_trajectory(kd_Ns_per_m=90.0),
+        "brace.site": base.replace_brace(0, site="elbow_twin"),
+        "brace.surface": base.replace_brace(0, surface=lifted, target_m=(0.0, 0.4, 0.01)),
+        "brace.force_N": base.replace_brace(0, force_N=20.0),
+        "brace.target_m": base.replace_brace(0, target_m=(0.0, 0.5, 0.0)),
+        "brace.kp_N_per_m": base.replace_brace(0, kp_N_per_m=100.0),
+        "brace.kd_Ns_per_m": base.replace_brace(0, kd_Ns_per_m=50.0),
+        "brace.friction": base.replace_brace(0, friction=0.3),
+        "brace.controller_friction": base.replace_brace(0, controller_friction=0.2),
+        "brace.stick_speed_m_per_s": base.replace_brace(0, stick_speed_m_per_s=2e-3),
+        "posture.kp_Nm_per_rad": base.replace(posture=Posture(kp_Nm_per_rad=1.0)),
+        "posture.kd_Nms_per_rad": base.replace(posture=Posture(kd_Nms_per_rad=1.0)),
+    }
+    for law in sorted(set(CONTROLLERS) - {base.controller}):
+        out["controller"] = base.replace(controller=law)
+    for f in dataclasses.fields(Motor):
+        out[f"motor.{f.name}"] = base.replace(motors=(dataclasses.replace(PAPER_MOTOR, **{
+            f.name: getattr(PAPER_MOTOR, f.name) * 1.1}),))
+    return out
 
 
-def test_planar_jacobians_match_finite_differences(arm):
-    """Central differences along qdot: J qdot = dp/dt and Jdot = dJ/dt, to O(h^2) truncation
-    (|qdot|^3 REACH_M h^2) plus roundoff (eps REACH_M / h)."""
-    m = arm.model
-    d = _random_states(m, 1, seed=2)[0]
-    h = 1e-5
-    qdot = d.qvel.copy()
-
-    def at(q):
-        e = mujoco.MjData(m)
-        e.qpos[:] = q
-        e.qvel[:] = qdot
-        mujoco.mj_forward(m, e)
-        return e
-
-    plus, minus = at(d.qpos + h * qdot), at(d.qpos - h * qdot)
-    speed = np.abs(qdot).sum()
-    tol = 10 * (speed**3 * REACH_M * h**2 + EPS * REACH_M / h)
-    for site in (arm.elbow_site, arm.hand_site):
-        jac, jacdot = _planar(m, [d], site)
-        jp, _ = _planar(m, [plus], site)
-        jm, _ = _planar(m, [minus], site)
-        velocity = (plus.site_xpos[site] - minus.site_xpos[site]) / (2 * h)
-        np.testing.assert_allclose(jac[0] @ qdot, velocity, rtol=0, atol=tol)
-        np.testing.assert_allclose(jacdot[0], (jp[0] - jm[0]) / (2 * h), rtol=0, atol=tol)
+def test_cache_key_changes_exactly_when_the_model_does(extended_scene):
+    """For one change of every field of a case and of its parts, cache_key changes exactly when
+    model_key (the hash of the compiled model's XML) does, so the cache builds each model once
+    and never hands a case another case's model."""
+    base = paper_case().replace(mjcf=str(extended_scene), load_kg=0.2, duration_s=1.0)
+    cases = _perturbations(base)
+    covered = {name.split(" ")[0].split(".")[-1] for name in cases}
+    containers = {"trajectory", "braces", "posture", "motors"}   # covered by their parts' fields
+    fixed = {"joints"} | ({"controller"} if len(CONTROLLERS) == 1 else set())   # the arm; the only control law
+    every = {f.name for cls in (Case, Trajectory, Brace, Motor, Posture) for f in dataclasses.fields(cls)}
+    assert every - containers - fixed <= covered, "a field without a perturbation"
+    ref_cache, ref_model = cache_key(base), model_key(base)
+    changed = []
+    for name, case in cases.items():
+        same_model = model_key(case) == ref_model
+        assert (cache_key(case) == ref_cache) == same_model, name
+        if not same_model:
+            changed.append(name)
+    # The model changes with these inputs (so the comparison above was not vacuous).
+    assert {"remove_bodies", "hand", "braced", "load_kg", "timestep_s", "brace.site", "brace.surface",
+            "brace.friction", "motor.gear"} <= set(changed)
 
 
-def test_mass_ld_solver_equals_mj_solveM(arm):
-    """The batched LD solve reproduces mj_solveM, and M x = rhs holds to roundoff times cond(M)."""
-    m = arm.model
-    datas = _random_states(m, 10, seed=3)
-    rng = np.random.default_rng(4)
-    rhs = rng.normal(size=(len(datas), m.nv))
-    solve = mjcompat.mass_ld_solver(m)
-    x = solve(np.stack([d.qLD for d in datas]), np.stack([d.qLDiagInv for d in datas]), rhs)
-    for k, d in enumerate(datas):
-        ref = np.zeros((1, m.nv))
-        mujoco.mj_solveM(m, d, ref, rhs[k:k + 1].copy())
-        full = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, full)
-        cond = np.linalg.cond(full)
-        scale = np.abs(ref).max()
-        np.testing.assert_allclose(x[k], ref[0], rtol=0, atol=10 * m.nv * cond * EPS * scale)
-        np.testing.assert_allclose(full @ x[k], rhs[k], rtol=0, atol=10 * m.nv * cond * EPS * np.abs(rhs[k]).max())
+def test_model_cache_builds_once_and_matches_each_case():
+    """Cases with one key share one compiled arm, which is the model each of them builds."""
+    models = ModelCache()
+    base = paper_case().replace(load_kg=0.2)
+    other = base.replace_brace(0, target_m=(0.0, 0.6, 0.0), force_N=20.0).replace_trajectory(radius_m=0.1)
+    assert models.arm(base) is models.arm(other)
+    assert len(models) == 1
+    assert models.arm(other).xml_sha256 == model_key(other)
 
 
-def _changed(value):
-    """A different valid value of a scenario field."""
-    if isinstance(value, bool):
-        return not value
-    if isinstance(value, str):
-        return "joint" if value == "rotor" else "rotor"
-    if isinstance(value, tuple):
-        return tuple(v + 0.01 for v in value)
-    if value is None:
-        return (0.95, 0.45)
-    return value * 0.9 + 0.001
+SHORT_S = 3.5   # just past the 3 s settling time, so every "after 3 s" figure has a window
 
 
-def _fingerprint(model: mujoco.MjModel) -> str:
-    """SHA-256 of the compiled model's binary image: every compiled array, whatever the XML
-    writer chooses to emit."""
-    buf = np.zeros(mujoco.mj_sizeModel(model), np.uint8)
-    mujoco.mj_saveModel(model, None, buf)
-    return hashlib.sha256(buf.tobytes()).hexdigest()
+def six_link_case(duration_s: float) -> Case:
+    """The six-link arm with its elbow (30 N) and wrist (15 N) braced on the table z = 0."""
+    return Case(name="six-link-two-braces", mjcf="bracemj:six_link_scene.xml", hand="hand",
+                joints=tuple(f"j{i}" for i in range(1, 7)), duration_s=duration_s,
+                trajectory=Trajectory(center_m=(0.0, 1.55, 0.3), radius_m=0.1),
+                braces=(Brace("elbow", TABLE, 30.0, (0.0, 0.6, 0.0)), Brace("wrist", TABLE, 15.0, (0.0, 1.3, 0.0))),
+                q0_rad=(1.2, -2.4, 2.4, -2.4, 1.8, -1.0))
 
 
-def test_model_fields_are_exactly_what_changes_the_model():
-    """Each field outside MODEL_FIELDS leaves the compiled model unchanged; each one inside
-    changes it. (So compiling once per MODEL_FIELDS key is safe.)"""
-    base = Scenario(load_kg=0.2)
-    ref = _fingerprint(build_model(base).model)
-    for f in dataclasses.fields(Scenario):
-        changed = base.replace(**{f.name: _changed(getattr(base, f.name))})
-        same = _fingerprint(build_model(changed).model) == ref
-        assert same == (f.name not in MODEL_FIELDS), f.name
-
-
-SHORT_S = 3.5  # just past the 3 s settling time, so E*_sum has a window
-
-SCENARIOS = [
-    Scenario(duration_s=SHORT_S),
-    Scenario(duration_s=SHORT_S, load_kg=0.4, brace_y_m=0.6, center_m=(1.0, 0.5)),
-    Scenario(duration_s=SHORT_S, load_kg=1.2, brace_y_m=0.25, center_m=(0.8, 0.5)),
-    Scenario(duration_s=SHORT_S, brace_y_m=0.9),  # loses contact
-    Scenario(duration_s=SHORT_S, braced=False, load_kg=0.2),
-]
+def _equality_cases() -> list[Case]:
+    paper = paper_case().replace(duration_s=SHORT_S)
+    six = six_link_case(SHORT_S)
+    return [
+        paper,
+        paper.replace(braced=False),                                                # another engine
+        paper.replace(load_kg=0.6).replace_brace(0, target_m=(0.0, 0.6, 0.0)),     # another model and layout
+        six,
+        six.replace(load_kg=0.3).replace_brace(0, target_m=(0.0, 0.65, 0.0)),
+    ]
 
 
 @pytest.fixture(scope="module")
 def batch_and_single():
-    batch = run_batch(SCENARIOS, nthread=2)
+    cases = _equality_cases()
+    batch = run_batch(cases, nthread=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ContactLostWarning)
-        single = [simulate(s).summary for s in SCENARIOS]
+        single = [simulate(c).summary for c in cases]
     return batch, single
 
 
-def test_batch_equals_single_run_energy(batch_and_single):
-    """The acceptance figure: max relative difference of E*_sum <= 1e-9."""
-    batch, single = batch_and_single
-    rel = [abs(b["energy_after_3s_J"] - s["energy_after_3s_J"]) / abs(s["energy_after_3s_J"])
-           for b, s in zip(batch, single, strict=True)]
-    assert max(rel) <= 1e-9
+#: Summary keys only the single run fills (the batch leaves them None).
+SINGLE_ONLY = {"eq1_residual_max_N", "eq1_residual_rms_N", "wall_time_s"}
 
 
-def test_batch_equals_single_run_summary(batch_and_single):
-    """Every figure the batch shares with the single run agrees to 1e-9 relative."""
+def _assert_same(batch, single, where: str) -> None:
+    if isinstance(single, dict):
+        for key, value in single.items():
+            if key not in SINGLE_ONLY and key != "versions":
+                _assert_same(batch[key], value, f"{where}.{key}")
+    elif isinstance(single, list):
+        assert len(batch) == len(single), where
+        for i, (b, s) in enumerate(zip(batch, single, strict=True)):
+            _assert_same(b, s, f"{where}[{i}]")
+    elif isinstance(single, float) and not isinstance(batch, bool):
+        assert math.isclose(batch, single, rel_tol=1e-9, abs_tol=0.0), (where, batch, single)
+    else:
+        assert batch == single, (where, batch, single)
+
+
+def test_batch_equals_single_runs(batch_and_single):
+    """Every figure of the batch summary equals the single run's to 1e-9 relative: the paper's
+    case, a loaded one with another brace target in the same batch, the free arm, and the
+    six-link arm with two braces (with and without a load)."""
     batch, single = batch_and_single
-    assert {b["status"] for b in batch} >= {"ok", "contact-lost"}
-    for b, s in zip(batch, single, strict=True):
-        assert b["status"] == s["status"]
-        assert b["model_sha256"] == s["model_sha256"]
-        for key, value in s.items():
-            if key not in b or key in ("scenario", "versions", "model_sha256", "status"):
-                continue
-            if value is None or isinstance(value, bool) or isinstance(value, str):
-                assert b[key] == value, key
-            else:
-                np.testing.assert_allclose(b[key], value, rtol=1e-9, atol=0, err_msg=key)
+    assert [b.status for b in batch] == [s.status for s in single]
+    assert all(s.energy_after_3s_J is not None for s in single)
+    assert sum(len(s.braces) for s in single) == 1 + 1 + 2 + 2
+    for i, (b, s) in enumerate(zip(batch, single, strict=True)):
+        _assert_same(b.to_dict(), s.to_dict(), f"case {i}")
 
 
 def test_diverged_run_is_marked_and_others_unaffected():
-    """A run that blows up gets status 'diverged' (as simulate raises), and its batch
+    """A run that blows up gets status 'diverged' at the time simulate raises, and its batch
     neighbour's result is the one it has alone."""
-    bad = Scenario(duration_s=0.3, kp_hand_N_per_m=3e7, kd_hand_Ns_per_m=0.0)
-    good = Scenario(duration_s=0.3)
-    with pytest.raises(SimulationDiverged):
+    bad = paper_case().replace(duration_s=0.3).replace_trajectory(kp_N_per_m=3e7, kd_Ns_per_m=0.0)
+    good = paper_case().replace(duration_s=0.3)
+    with pytest.raises(SimulationDiverged) as raised:
         simulate(bad)
     both = run_batch([bad, good], nthread=1)
     alone = run_batch([good], nthread=1)
-    assert both[0]["status"] == "diverged"
-    assert both[0]["energy_J"] is None and both[0]["diverged_s"] > 0.0
-    assert "BADQACC" in both[0]["diverged_cause"]
-    assert both[1]["energy_J"] == alone[0]["energy_J"]
+    assert both[0].status == "diverged"
+    assert both[0].energy_J is None
+    assert both[0].diverged_s == pytest.approx(raised.value.time_s, abs=1e-12)
+    assert raised.value.cause in both[0].diverged_cause
+    assert both[1].to_dict() == alone[0].to_dict()
+
+
+def test_rank_loss_marks_the_run_diverged(extended_scene):
+    """Two braces at one point on planes 1e-8 rad apart: their rows of B are dependent to
+    1e-8, below RANK_RTOL, so rank(B) = 1 < p = 2 from t = 0 (simulate raises
+    ControllabilityLost); the batch marks the run diverged with that cause instead."""
+    tilt = 1e-8   # [rad], far below controller.RANK_RTOL = 1e-6
+    tilted = Plane((0.0, 0.0, 0.0), (0.0, math.sin(tilt), math.cos(tilt)))
+    base = paper_case()
+    twin = base.replace(mjcf=str(extended_scene), duration_s=0.05, braces=(
+        base.braces[0], dataclasses.replace(base.braces[0], site="elbow_twin", surface=tilted)))
+    with pytest.raises(ControllabilityLost):
+        simulate(twin)
+    (out,) = run_batch([twin], nthread=1)
+    assert (out.status, out.diverged_cause, out.diverged_s, out.rank_B_min) == ("diverged", RANK_LOST_CAUSE, 0.0, 1)
+    assert out.energy_J is None
+
+
+def test_brace_that_cannot_move_marks_the_run_diverged(extended_scene):
+    """A brace on joint 1's axis never moves: its Jacobian, so B, is exactly zero (rank 0 < p
+    = 1); the batch marks that run diverged by rank loss and runs its neighbour in the same
+    call as it runs alone."""
+    base = paper_case().replace(duration_s=0.05)
+    still = base.replace(mjcf=str(extended_scene), braces=(
+        dataclasses.replace(base.braces[0], site="base", target_m=(0.0, 0.0, 0.0)),))
+    arm = build_model(still)
+    data = mujoco.MjData(arm.model)
+    mujoco.mj_forward(arm.model, data)
+    jac = np.ones((3, arm.model.nv))
+    mujoco.mj_jacSite(arm.model, data, jac, None, arm.braces[0].site)
+    assert not jac.any()   # the premise: J = 0 exactly
+    with pytest.raises(ControllabilityLost), np.errstate(divide="ignore", invalid="ignore"):
+        simulate(still)   # (its force law divides by B B^T = 0 before the rank check)
+    out = run_batch([still, base], nthread=1)
+    assert (out[0].status, out[0].diverged_cause, out[0].diverged_s) == ("diverged", RANK_LOST_CAUSE, 0.0)
+    assert out[1].to_dict() == run_batch([base], nthread=1)[0].to_dict()
+
+
+def test_progress_counts_every_run_and_can_cancel():
+    """progress receives run-equivalents that add up to the number of runs; raising in it stops the batch."""
+    cases = [paper_case().replace(duration_s=0.25), paper_case().replace(duration_s=0.25, braced=False),
+             paper_case().replace(duration_s=0.25, load_kg=0.2)]
+    done = []
+    run_batch(cases, nthread=1, progress=done.append)
+    assert math.isclose(sum(done), len(cases), rel_tol=1e-12)
+
+    class Stop(Exception):
+        pass
+
+    def cancel(_):
+        raise Stop
+
+    with pytest.raises(Stop):
+        run_batch(cases, nthread=1, progress=cancel)

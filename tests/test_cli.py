@@ -39,7 +39,7 @@ def _run(argv, capsys):
         (["--timestep", "0"], "timestep_s must be > 0"),
         (["--timestep", "-0.001"], "timestep_s must be > 0"),
         (["--hand0", "0.9"], "--hand0 takes Y Z or X Y Z"),
-        (["--force", "10", "20"], "--force takes 1 or 1 values"),
+        (["--force", "10", "20"], "--force takes 1 value (one brace)"),
         (["--force", "-5"], "force_N must be >= 0"),
         (["--friction", "-0.1"], "friction must be >= 0"),
         (["--controller-friction", "1"], "controller_friction must be in [0, 1)"),
@@ -50,7 +50,7 @@ def _run(argv, capsys):
         (["--case", "papr"], "no shipped case named 'papr'"),
         # abbreviations are off: a prefix of an option is not that option
         (["--dur", "1"], "unrecognized arguments: --dur"),
-        (["--controller", "0.1"], "unrecognized arguments: --controller"),
+        (["--controlle", "paper"], "unrecognized arguments: --controlle"),
         (["--record", "2"], "unrecognized arguments: --record"),
     ],
 )

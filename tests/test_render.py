@@ -1,4 +1,11 @@
-"""Offscreen video: frame count, size, content, motion, the force arrow, errors."""
+"""Offscreen video: frame count, size, content, motion, the force arrows, cameras, errors.
+
+Clips: the paper's case braced vs free (``--compare``, the scene's ``side`` camera), the
+six-link arm braced at elbow and wrist (its scene's ``side`` camera) and a user's 5-link arm
+in the x-z plane (``tests/data/user_arm.xml``: no cameras, so framed automatically). Pixels
+are checked against where MuJoCo's own camera model (``mjv_updateScene``) projects the
+recorded sites, never against the renderer's framing arithmetic.
+"""
 
 from __future__ import annotations
 
@@ -7,14 +14,21 @@ import math
 import os
 import subprocess
 import sys
+import warnings
+from pathlib import Path
 
 import mediapy
+import mujoco
 import numpy as np
 import pytest
 
 from bracemj import overlay
+from bracemj import render as render_module
+from bracemj.case import Brace, Case, Trajectory, paper_case
+from bracemj.errors import ContactLostWarning
 from bracemj.model import build_model
 from bracemj.render import (
+    AUTO_CAMERA,
     GLBackend,
     RenderError,
     configure_ffmpeg,
@@ -23,16 +37,73 @@ from bracemj.render import (
     render,
     resolve_quality,
 )
-from bracemj.scenario import Scenario
+from bracemj.surfaces import Plane
 
 # One short compare clip, checked frame by frame. 320 x 240 panels keep it fast; the
 # quality is fixed to "low" (black background, no skybox) so that colours are predictable.
 DURATION_S, FPS, W, H = 1.0, 30.0, 320, 240
+#: Frame rate of the six-link and user-arm clips [1/s] (10 frames of 1 s).
+FPS_ARMS = 10.0
 #: Rows at the top that hold the text overlay (MuJoCo's 100 % font is about 15 px high).
 TEXT_ROWS = 30
 #: A pixel "changed" between two frames when a channel moved by more than this (8-bit
 #: levels): well above H.264 noise at qp 20, far below the link-to-background contrast.
 CHANGE_LEVELS = 25
+#: Chromaticity (rgb / (r + g + b)) within this distance of a link's rgba marks a link pixel:
+#: lighting scales a diffuse colour's channels together; the scenes' other colours (table,
+#: floor, trail, circle, arrows) are >= 0.1 away from the link colours.
+LINK_CHROMA_TOL = 0.05
+#: ... and brighter than this (sum of the three 8-bit channels; the background is 0).
+LINK_MIN_LEVELS = 60
+#: An arrow's window around its projection: the shaft radius times this (the head overhangs
+#: the shaft) plus a few pixels of rasterization [-, px].
+ARROW_WINDOW_RADII, ARROW_WINDOW_PX = 2.5, 3
+#: Arrows of at least this force [N] (>= 2.5 cm, 4-6 px long in these clips) must show at least
+#: this fraction of their projected shaft area (a link may hide part of one).
+ARROW_MIN_FORCE_N, ARROW_MIN_AREA_FRACTION = 5.0, 0.3
+
+TABLE = Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+#: The user arm's brace plane z = KNUCKLE_Z_M and its brace target on it [m].
+KNUCKLE_Z_M = -0.15
+KNUCKLE_TARGET_M = (0.55, 0.0, KNUCKLE_Z_M)
+#: The user arm's hand circle (in the x-z plane) [m].
+TOOL_CENTER_M, TOOL_RADIUS_M = (1.05, 0.0, 0.25), 0.12
+#: The user arm's link lengths (tests/data/user_arm.xml's header) [m].
+USER_LENGTHS_M = (0.35, 0.45, 0.3, 0.4, 0.25)
+
+
+def six_link_case() -> Case:
+    """The six-link arm braced at elbow (30 N) and wrist (15 N) on the table z = 0."""
+    return Case(
+        name="six-link-two-braces", mjcf="bracemj:six_link_scene.xml", hand="hand",
+        joints=tuple(f"j{i}" for i in range(1, 7)), duration_s=1.0,
+        trajectory=Trajectory(center_m=(0.0, 1.55, 0.3), radius_m=0.1),
+        braces=(Brace("elbow", TABLE, 30.0, (0.0, 0.6, 0.0)), Brace("wrist", TABLE, 15.0, (0.0, 1.3, 0.0))),
+        q0_rad=(1.2, -2.4, 2.4, -2.4, 1.8, -1.0),
+    )
+
+
+def user_arm_case() -> Case:
+    """The user's 5-link arm, its knuckle braced on the plane z = -0.15 m, the tool on a circle.
+
+    Reach (forward kinematics of the header's lengths): the knuckle target is 0.570 m from the
+    shoulder, inside [0.45 - 0.35, 0.35 + 0.45] = [0.10, 0.80] m; from it the circle is
+    0.640 +- 0.12 m away, inside the 0.95 m of links 3-5, and above the plane.
+    """
+    return Case(
+        name="user-arm", mjcf=str(Path(__file__).resolve().parent / "data" / "user_arm.xml"), hand="tool",
+        joints=("shoulder", "upper", "elbow_j", "fore", "wrist_j"), duration_s=1.0,
+        trajectory=Trajectory(center_m=TOOL_CENTER_M, radius_m=TOOL_RADIUS_M, period_s=4.0, normal=(0.0, 1.0, 0.0)),
+        braces=(Brace("knuckle", Plane((0.0, 0.0, KNUCKLE_Z_M), (0.0, 0.0, 1.0)), 20.0, KNUCKLE_TARGET_M),),
+        q0_rad=(-0.8, 1.2, -1.2, 0.3, 0.3),
+    )
+
+
+def _planar_fk_xz(q: np.ndarray, lengths: tuple[float, ...]) -> np.ndarray:
+    """Tips of a planar chain along +x at q = 0 with hinges about +y (a turn takes x toward -z) [m]."""
+    angle = np.cumsum(q)
+    steps = np.stack([np.cos(angle), np.zeros_like(angle), -np.sin(angle)], axis=1) * np.asarray(lengths)[:, None]
+    return np.cumsum(steps, axis=0)
 
 
 @pytest.fixture(scope="module")
@@ -43,21 +114,75 @@ def backend() -> GLBackend:
         pytest.skip(f"no OpenGL for offscreen rendering here: {exc}")
 
 
-@pytest.fixture(scope="module")
-def clip(backend, tmp_path_factory):
-    out = tmp_path_factory.mktemp("render")
-    report = render(Scenario(duration_s=DURATION_S), out=out / "arm.mp4", fps=FPS, width=W, height=H,
-                    compare=True, frames_dir=out / "frames", quality="low")
+def _render_with_stills(case: Case, out: Path, **options):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ContactLostWarning)  # the six-link wrist bounces once at 0.16 s
+        report = render(case, out=out / "clip.mp4", width=W, height=H, frames_dir=out / "frames", quality="low",
+                        **options)
     configure_ffmpeg()
     video = mediapy.read_video(report.path)
     stills = np.stack([mediapy.read_image(out / "frames" / f"frame_{j:05d}.png") for j in range(report.frames)])
     return report, video, stills
 
 
+@pytest.fixture(scope="module")
+def clip(backend, tmp_path_factory):
+    return _render_with_stills(paper_case().replace(duration_s=DURATION_S), tmp_path_factory.mktemp("render"),
+                               fps=FPS, compare=True)
+
+
+@pytest.fixture(scope="module")
+def six_clip(backend, tmp_path_factory):
+    return _render_with_stills(six_link_case(), tmp_path_factory.mktemp("six"), fps=FPS_ARMS)
+
+
+@pytest.fixture(scope="module")
+def user_clip(backend, tmp_path_factory):
+    return _render_with_stills(user_arm_case(), tmp_path_factory.mktemp("user"), fps=FPS_ARMS)
+
+
+class _Projector:
+    """MuJoCo's own camera for a report's camera: world points to pixel (column, row)."""
+
+    def __init__(self, report, *, width: int = W, height: int = H) -> None:
+        case = report.results[0].case
+        self.model = build_model(case.replace(braced=True) if case.braces else case).model
+        self.data = mujoco.MjData(self.model)
+        self.width, self.height = width, height
+        if report.framing is None:
+            self.camera = mujoco.MjvCamera()
+            self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            self.camera.fixedcamid = self.model.camera(report.camera).id
+        else:
+            self.camera = report.framing.apply(mujoco.MjvCamera())
+        self.scene = mujoco.MjvScene(self.model, maxgeom=1000)
+        self.option = mujoco.MjvOption()
+
+    def set_q(self, q: np.ndarray) -> None:
+        self.data.qpos[:] = q
+        mujoco.mj_forward(self.model, self.data)
+        mujoco.mjv_updateScene(self.model, self.data, self.option, None, self.camera,
+                               mujoco.mjtCatBit.mjCAT_ALL, self.scene)
+        cam = mujoco.mjv_averageCamera(self.scene.camera[0], self.scene.camera[1])
+        self.pos = np.array(cam.pos)
+        self.forward, self.up = np.array(cam.forward), np.array(cam.up)
+        self.right = np.cross(self.forward, self.up)
+        self.focal_px = (self.height / 2) * cam.frustum_near / cam.frustum_top
+
+    def __call__(self, points_m: np.ndarray) -> np.ndarray:
+        rel = np.atleast_2d(points_m) - self.pos
+        depth = rel @ self.forward
+        col = self.width / 2 + self.focal_px * (rel @ self.right) / depth
+        row = self.height / 2 - self.focal_px * (rel @ self.up) / depth
+        return np.stack([col, row], axis=1)
+
+    def px_per_m(self, point_m: np.ndarray) -> float:
+        return self.focal_px / float((np.asarray(point_m) - self.pos) @ self.forward)
+
+
 def _px_per_m(depth_m: float) -> float:
-    """Pixels per metre of the side camera at ``depth_m`` along its view axis."""
-    arm = build_model(Scenario())
-    cam = arm.model.camera("side")
+    """Pixels per metre of the paper scene's side camera at ``depth_m`` along its view axis."""
+    cam = build_model(paper_case()).model.camera("side")
     return (H / 2) / (depth_m * math.tan(math.radians(float(cam.fovy[0])) / 2))
 
 
@@ -67,9 +192,61 @@ def _red(img: np.ndarray) -> np.ndarray:
 
 
 def _blue(img: np.ndarray) -> np.ndarray:
-    """The links' pixels (rgb 0.35, 0.45, 0.6 under lighting); nothing else in a "low" frame is blue."""
+    """The paper links' pixels (rgb 0.35, 0.45, 0.6 under lighting); nothing else in a "low" frame is blue."""
     r, g, b = (img[..., i].astype(int) for i in range(3))
     return (b > r + 20) & (b > g + 10) & (b > 60)
+
+
+def _links(img: np.ndarray, rgba: np.ndarray) -> np.ndarray:
+    """Pixels of the colour ``rgba`` under any light level (see LINK_CHROMA_TOL)."""
+    rgb = img[..., :3].astype(float)
+    levels = rgb.sum(axis=-1)
+    chroma = rgb / np.maximum(levels, 1.0)[..., None]
+    ref = np.asarray(rgba[:3], dtype=float) / float(np.sum(rgba[:3]))
+    return (np.linalg.norm(chroma - ref, axis=-1) < LINK_CHROMA_TOL) & (levels > LINK_MIN_LEVELS)
+
+
+def _link_rgba(case: Case) -> np.ndarray:
+    """The rgba of the first geom of the first joint's body (every link has the same colour here)."""
+    m = build_model(case).model
+    body = m.joint(case.joints[0]).bodyid[0]
+    return m.geom_rgba[int(np.flatnonzero(m.geom_bodyid == body)[0])]
+
+
+def _check_arrows(report, stills: np.ndarray, *, panel: int = 0) -> int:
+    """Check every frame's arrows: red only in the windows of the braces' arrows, enough of it
+    in each drawn arrow's window; returns how many (frame, brace) arrows were checked."""
+    res = report.results[panel]
+    proj = _Projector(report)
+    k = np.round(report.frame_times_s / res.case.timestep_s).astype(int)
+    checked = 0
+    for j, still in enumerate(stills):
+        red = _red(still[:, panel * W:(panel + 1) * W])
+        proj.set_q(res.series["q_rad"][k[j]])
+        outside = red.copy()
+        for i, brace in enumerate(res.case.active_braces):
+            site = res.series["brace_m"][k[j], i]
+            force = report.normal_force_N[panel][j, i]
+            normal = brace.surface.normal_at(site)
+            tip = site + overlay.FORCE_ARROW_M_PER_N * force * normal
+            (c0, r0), (c1, r1) = proj(np.stack([site, tip]))
+            pad = ARROW_WINDOW_RADII * overlay.FORCE_ARROW_RADIUS_M * proj.px_per_m(site) + ARROW_WINDOW_PX
+            rows = slice(max(0, int(min(r0, r1) - pad)), int(max(r0, r1) + pad) + 1)
+            cols = slice(max(0, int(min(c0, c1) - pad)), int(max(c0, c1) + pad) + 1)
+            inside = np.count_nonzero(red[rows, cols])
+            outside[rows, cols] = False
+            if force == 0.0:
+                assert inside == 0, f"frame {j}, brace {brace.site}: an arrow without a contact force"
+            elif force >= ARROW_MIN_FORCE_N:
+                shaft_px = np.hypot(c1 - c0, r1 - r0) * 2 * overlay.FORCE_ARROW_RADIUS_M * proj.px_per_m(site)
+                assert inside >= ARROW_MIN_AREA_FRACTION * shaft_px, (
+                    f"frame {j}, brace {brace.site}: {inside} red px for {force:.1f} N (shaft ~{shaft_px:.0f} px)")
+                checked += 1
+        assert not outside.any(), f"frame {j}: red pixels away from every brace's arrow"
+    return checked
+
+
+# --- the paper's case, braced vs free ------------------------------------------------------------
 
 
 def test_video_reads_back_with_duration_times_fps_frames_of_the_requested_size(clip):
@@ -78,6 +255,7 @@ def test_video_reads_back_with_duration_times_fps_frames_of_the_requested_size(c
     assert video.shape == (30, H, 2 * W, 3)
     assert video.dtype == np.uint8
     assert report.path.read_bytes()[4:8] == b"ftyp"  # an MP4 container
+    assert report.camera == "side" and report.framing is None  # the scene's own camera
 
 
 def test_every_frame_is_not_blank(clip):
@@ -90,12 +268,12 @@ def test_the_arm_moves_between_frames(clip):
     report, _, stills = clip
     px = _px_per_m(2.6)  # the arm's plane x = 0 is 2.6 m in front of the side camera
     hand = report.results[0].series["hand_m"]
-    h = report.results[0].scenario.timestep_s
+    h = report.results[0].case.timestep_s
     step = 3  # frames
     checked = 0
     for j in range(0, report.frames - step):
         k0, k1 = (round(report.frame_times_s[i] / h) for i in (j, j + step))
-        moved_px = np.hypot(*(hand[k1] - hand[k0])) * px
+        moved_px = np.hypot(*(hand[k1, 1:] - hand[k0, 1:])) * px  # the camera looks along -x
         if moved_px < 3.0:
             continue
         a, b = (_blue(s[TEXT_ROWS:, :W]) for s in (stills[j], stills[j + step]))
@@ -117,32 +295,107 @@ def test_decoded_frames_change_where_the_arm_moves(clip):
 def test_force_arrow_present_when_braced_and_absent_when_free(clip):
     report, _, stills = clip
     px = _px_per_m(2.6)
+    braced, free = report.normal_force_N
+    assert free.shape == (report.frames, 0)  # the free run has no brace, so no arrow
     for j, still in enumerate(stills):
-        f_braced, f_free = report.normal_force_N[j]
-        assert f_free == 0.0
         assert not _red(still[:, W:]).any(), f"frame {j}: a red arrow in the free panel"
         red = np.count_nonzero(_red(still[:, :W]))
-        if f_braced == 0.0:
+        f = braced[j, 0]
+        if f == 0.0:
             assert red == 0, f"frame {j}: an arrow without a contact force"
             continue
         # Projected area of the arrow ~ its length f * scale times its diameter 2 r; the head
         # tapers (less) and overhangs the shaft (more), shading darkens a rim: within 0.5x-1.5x.
-        expected = f_braced * overlay.FORCE_ARROW_M_PER_N * 2 * overlay.FORCE_ARROW_RADIUS_M * px**2
-        if f_braced >= 5.0:
+        expected = f * overlay.FORCE_ARROW_M_PER_N * 2 * overlay.FORCE_ARROW_RADIUS_M * px**2
+        if f >= 5.0:
             assert 0.5 * expected <= red <= 1.5 * expected, (
-                f"frame {j}: {red} red px for {f_braced:.1f} N (expected ~{expected:.0f})")
-    assert report.normal_force_N[0, 0] == 0.0  # the elbow starts exactly on the table, no force yet
-    assert (report.normal_force_N[5:, 0] > 5.0).all()  # the braced elbow pushes after the first 0.15 s
+                f"frame {j}: {red} red px for {f:.1f} N (expected ~{expected:.0f})")
+    assert braced[0, 0] == 0.0  # the elbow starts exactly on the table, no force yet
+    assert (braced[5:, 0] > 5.0).all()  # the braced elbow pushes after the first 0.15 s
+    assert _check_arrows(report, stills) >= 25  # and the arrow stands on the elbow
+
+
+def test_free_panel_shows_the_table_as_a_ghost(clip):
+    _, _, stills = clip
+    braced, free = stills[0][:, :W].astype(float), stills[0][:, W:].astype(float)
+    r, g, b = braced[..., 0], braced[..., 1], braced[..., 2]
+    table = (r > 120) & (r > b + 30) & (g > b)  # the wood (rgb ~0.7 0.58 0.44) in the braced panel
+    assert np.count_nonzero(table) > W * H // 10
+    # Over the black background MuJoCo blends a translucent plane's two faces, each with
+    # opacity alpha: 1 - (1 - alpha)^2 of the opaque colour (0.51 for alpha 0.3); 8-bit levels
+    # of ~180 quantize the ratio to 0.006, the median skips the free arm's pixels.
+    ratio = np.median(free[..., 0][table] / r[table])
+    assert ratio == pytest.approx(1.0 - (1.0 - render_module.GHOST_ALPHA) ** 2, abs=0.02)
 
 
 def test_report_matches_the_simulation(clip):
     report, _, _ = clip
     braced, free = report.results
-    assert braced.scenario.braced and not free.scenario.braced
+    assert braced.case.braced and not free.case.braced
     np.testing.assert_array_equal(report.frame_times_s, np.arange(30) / FPS)
-    h = braced.scenario.timestep_s
+    h = braced.case.timestep_s
     k = np.round(report.frame_times_s / h).astype(int)
-    np.testing.assert_array_equal(report.normal_force_N[:, 0], braced.series["normal_force_N"][k])
+    np.testing.assert_array_equal(report.normal_force_N[0], braced.series["normal_force_N"][k])
+
+
+# --- more arms: two braces, a user's own MJCF without cameras -------------------------------------
+
+
+def test_six_link_clip_has_one_arrow_per_brace(six_clip):
+    report, video, stills = six_clip
+    assert video.shape == (10, H, W, 3)
+    assert report.camera == "side"
+    forces = report.normal_force_N[0]
+    assert forces.shape == (10, 2)
+    assert (forces[3:] >= ARROW_MIN_FORCE_N).all()  # both braces push after the first 0.3 s
+    assert _check_arrows(report, stills) >= 14  # both arrows, each at its own brace, in the last 7 frames
+
+
+def test_six_link_arm_is_in_the_middle_of_the_frame(six_clip):
+    report, _, stills = six_clip
+    rgba = _link_rgba(report.results[0].case)
+    for j, still in enumerate(stills):
+        middle = _links(still, rgba)[H // 4: 3 * H // 4, W // 4: 3 * W // 4]
+        # A link is 0.036 m wide (~5 px here) and at least one crosses the middle half.
+        assert np.count_nonzero(middle) >= 100, f"frame {j}: no arm in the middle of the frame"
+
+
+def test_user_arm_case_is_reachable_by_forward_kinematics(user_clip):
+    report, _, _ = user_clip
+    q0 = report.results[0].series["q_rad"][0]
+    tips = _planar_fk_xz(q0, USER_LENGTHS_M)
+    np.testing.assert_allclose(tips[1], KNUCKLE_TARGET_M, atol=1e-6)  # the knuckle, tip of link 2
+    np.testing.assert_allclose(tips[4], TOOL_CENTER_M, atol=1e-6)  # the tool starts at the centre
+
+
+def test_user_arm_is_framed_automatically_and_whole(user_clip):
+    report, video, stills = user_clip
+    assert video.shape == (10, H, W, 3)
+    assert report.camera == AUTO_CAMERA and report.framing is not None  # the file has no camera
+    res = report.results[0]
+    proj = _Projector(report)
+    k = np.round(report.frame_times_s / res.case.timestep_s).astype(int)
+    rgba = _link_rgba(res.case)
+    for j, still in enumerate(stills):
+        proj.set_q(res.series["q_rad"][k[j]])
+        px = proj(np.concatenate([proj.data.site_xpos, proj.data.xpos[1:]]))
+        assert ((px > 0) & (px < [W, H])).all(), f"frame {j}: a site or body is out of the picture"
+        links = _links(still, rgba)
+        assert np.count_nonzero(links[H // 4: 3 * H // 4, W // 4: 3 * W // 4]) >= 100, f"frame {j}: no arm"
+        rows, cols = np.nonzero(links)
+        # Nothing of the arm is cut by the frame's edge, and it fills the picture (the framing
+        # leaves 1 / FRAME_MARGIN of the limiting side): not a speck in the middle.
+        assert rows.min() > 0 and cols.min() > 0 and rows.max() < H - 1 and cols.max() < W - 1, f"frame {j}"
+        assert cols.max() - cols.min() >= W / 2 or rows.max() - rows.min() >= H / 2, f"frame {j}: arm too small"
+
+
+def test_user_arm_clip_has_its_brace_arrow(user_clip):
+    report, _, stills = user_clip
+    assert report.normal_force_N[0].shape == (10, 1)
+    assert _check_arrows(report, stills) >= 8  # the knuckle pushes from the second frame on
+
+
+# --- pure functions ----------------------------------------------------------------------------------
 
 
 def test_frame_count_rounds_down_but_not_below_exact_products():
@@ -158,6 +411,48 @@ def test_auto_quality_follows_the_renderer():
     assert resolve_quality("medium", GLBackend("egl", "llvmpipe")).samples == 4
 
 
+def test_framing_looks_at_a_planar_arm_from_its_side_with_the_reach_to_the_right():
+    # An arm in the x-z plane reaching along +x: looking along +y puts +x on the right
+    # (right = forward x up), looking along -y would mirror it.
+    pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.3], [1.2, 0.0, -0.2]])
+    for normal in ((0.0, 1.0, 0.0), (0.0, -1.0, 0.0)):
+        f = overlay.frame_points(pts, plane_normal=np.array(normal), base_m=np.zeros(3), fovy_deg=45.0, aspect=4 / 3)
+        forward, right, up = overlay.camera_axes(f.azimuth_deg, f.elevation_deg)
+        assert right @ [1.0, 0.0, 0.0] > 0.9 and forward @ [0.0, 1.0, 0.0] > 0.9
+        assert f.elevation_deg == overlay.SIDE_ELEVATION_DEG
+    # MuJoCo's convention: azimuth 90, elevation 0 looks along +y with z up.
+    forward, right, up = overlay.camera_axes(90.0, 0.0)
+    np.testing.assert_allclose(np.stack([forward, right, up]), [[0, 1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
+
+
+def test_text_line_shows_one_force_per_brace():
+    st = overlay.OverlayState(t_s=1.234, braced=True, target_m=np.zeros(3), brace_m=np.zeros((2, 3)),
+                              brace_normal=np.zeros((2, 3)), normal_force_N=np.array([30.04, 15.0]), energy_J=45.62)
+    assert overlay.text_line(st) == "braced  t 1.23 s  E_sum 45.6 J  f_n 30.0 15.0 N"
+    free = overlay.OverlayState(t_s=0.0, braced=False, target_m=np.zeros(3), brace_m=np.zeros((0, 3)),
+                                brace_normal=np.zeros((0, 3)), normal_force_N=np.zeros(0), energy_J=0.0)
+    assert overlay.text_line(free) == "free  t 0.00 s  E_sum 0.0 J"
+
+
+def test_render_error_is_a_bracemj_error():
+    from bracemj.errors import BracemjError
+    from bracemj.viewer import ViewerError
+
+    assert issubclass(RenderError, BracemjError) and issubclass(ViewerError, BracemjError)
+
+
+def test_compare_needs_braces_and_a_case_without_cameras_has_only_auto(tmp_path):
+    free_only = user_arm_case().replace(braces=())
+    with pytest.raises(RenderError, match="has no braces"):
+        render(free_only, out=tmp_path / "x.mp4", compare=True)
+    with pytest.raises(RenderError, match=r"no camera named 'side' in the MJCF; valid cameras: auto$"):
+        render(user_arm_case(), out=tmp_path / "x.mp4", camera="side")
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- the command line -------------------------------------------------------------------------------
+
+
 def _cli(args: list[str], env: dict[str, str] | None = None, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "bracemj", *args], capture_output=True, text=True,
                           env=env, cwd=cwd, timeout=120, check=False)
@@ -168,11 +463,11 @@ def test_unknown_camera_lists_the_valid_names_and_writes_nothing(tmp_path):
     done = _cli(["render", "--duration", "0.1", "--camera", "top", "--out", str(out)])
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr
-    assert "'top'" in done.stderr and "side" in done.stderr and "oblique" in done.stderr
+    assert "'top'" in done.stderr and "side" in done.stderr and "oblique" in done.stderr and "auto" in done.stderr
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("opts", [["--width", "641"], ["--fps", "0"], ["--out", "arm.avi"]])
+@pytest.mark.parametrize("opts", [["--width", "641"], ["--fps", "0"], ["--out", "arm.avi"], ["--cam", "side"]])
 def test_bad_options_exit_2_with_one_line(tmp_path, opts):
     args = ["render", "--duration", "0.1", "--out", str(tmp_path / "x.mp4"), *opts]
     done = _cli(args, cwd=tmp_path)
@@ -210,7 +505,7 @@ def test_cli_render_writes_the_video(backend, tmp_path):
     out = tmp_path / "arm.mp4"
     done = _cli(["render", "--duration", "0.2", "--width", "160", "--height", "120", "--out", str(out)])
     assert done.returncode == 0, done.stderr
-    assert "6 frames, 160x120" in done.stdout
+    assert "6 frames, 160x120" in done.stdout and "camera side" in done.stdout
     configure_ffmpeg()
     assert mediapy.read_video(out).shape == (6, 120, 160, 3)
     assert [p.name for p in tmp_path.iterdir()] == ["arm.mp4"]  # no temporary file left behind

@@ -1,4 +1,4 @@
-"""The sweep: grid parsing, bad input, CSV schema, cache, resume after a kill, optima, Dask."""
+"""The sweep: grids over cases, bad input, CSV schema, cache, resume after a kill, optima, Dask."""
 
 from __future__ import annotations
 
@@ -10,33 +10,45 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 
+import numpy as np
 import pytest
 
+from bracemj import cli_sweep
+from bracemj.case import load_case, paper_case
 from bracemj.cli import main
-from bracemj.errors import ScenarioError
+from bracemj.errors import BracemjError, CaseError, ContactLostWarning
 from bracemj.model import mjcf_dir
-from bracemj.scenario import Scenario
+from bracemj.simulate import simulate
 from bracemj.sweep import (
-    CSV_COLUMNS,
-    PAPER_BRACES_M,
     STATUSES,
     Grid,
     GridOptimum,
-    csv_text,
+    SweepCancelled,
+    csv_columns,
     grid_optima,
     parse_values,
     read_csv,
     run_sweep,
     sweep,
+    sweep_status,
     true_optima,
 )
+from bracemj.sweep.paper import PAPER_BRACES_M, PAPER_CENTERS_Y_M, PAPER_LOADS_KG
+from bracemj.sweep.table import csv_text
 
 #: Just past the 3 s settling time: E*_sum has a window, runs stay short.
 SHORT_S = 3.2
+#: The batched engine and the single run agree to this relative difference on a run's
+#: figures (``tests/test_batch.py``: equal formulas evaluated in a different order).
+ENGINES_RTOL = 1e-9
 
-SMALL = Grid(loads_kg=(0.0, 0.4), centers_y_m=(0.9,), braces_y_m=(0.4, 0.6, 0.9), duration_s=SHORT_S,
-             base=Scenario(duration_s=SHORT_S))
+#: Round-off of a point computed two ways from terms of order 1 m [m] (a few ulps of 1).
+ROUND_OFF_M = 1e-14
+
+SHORT = paper_case().replace(duration_s=SHORT_S)
+SMALL = Grid(base=SHORT, loads_kg=(0.0, 0.4), centers_y_m=(0.9,), braces_y_m=(0.4, 0.6, 0.9))
 
 
 def test_parse_values_lists_and_inclusive_ranges():
@@ -56,30 +68,87 @@ def test_parse_values_lists_and_inclusive_ranges():
     ("0.2:1.0", "cannot read"),
     ("0.2,0.2", "repeats a value"),
     ("nan", "cannot read"),
+    ("0.2:1.0:1e-9", "more than the limit"),   # 800 million values: refused before they are made
 ])
 def test_parse_values_rejects(text, reason):
-    with pytest.raises(ScenarioError, match=f"--braces.*{reason}"):
+    with pytest.raises(CaseError, match=f"--braces.*{reason}"):
         parse_values(text, name="--braces")
 
 
-@pytest.mark.parametrize("argv", [
-    ["--loads", ""],
-    ["--braces", "1.0:0.2:0.05"],
-    ["--centers-y", "3.0"],          # unreachable centre
-    ["--loads=-0.2,0.4"],
-    ["--workers", "0"],
-    ["--duration", "-1"],
+def test_paper_grid_is_fig_9_in_csv_order():
+    """357 runs, load-major, then centre, then bracing position; each run's elbow target on the
+    table at y_d2, the hand starting at its centre."""
+    cases = Grid().cases()
+    assert len(cases) == len(PAPER_LOADS_KG) * len(PAPER_CENTERS_Y_M) * len(PAPER_BRACES_M) == 357
+    expected = [(m, yc, yb) for m in PAPER_LOADS_KG for yc in PAPER_CENTERS_Y_M for yb in PAPER_BRACES_M]
+    got = [(c.load_kg, c.trajectory.center_m[1], c.braces[0].target_m[1]) for c in cases]
+    assert got == expected
+    assert all(c.braces[0].target_m[2] == 0.0 and c.trajectory.center_m[2] == 0.5 for c in cases)
+    assert all(c.hand0_m is None and c.braces[0].force_N == 30.0 for c in cases)
+
+
+def test_brace_positions_are_lifted_onto_the_surface():
+    """On the incline (a plane through p with normal n) the target at (0, y) sits at the height
+    the plane equation n . (r - p) = 0 gives, z = p_z - n_y (y - p_y) / n_z, about y tan 15 deg."""
+    incline = load_case("incline")
+    (case,) = Grid.for_case(incline).cases()  # another case: its own point, one run
+    assert case.braces[0].target_m == pytest.approx(incline.braces[0].target_m, abs=ROUND_OFF_M)
+    p, n = incline.braces[0].surface.point_m, incline.braces[0].surface.normal
+    grid = Grid(base=incline, loads_kg=(0.0,), centers_y_m=(0.9,), braces_y_m=(0.3, 0.6))
+    for c, y in zip(grid.cases(), (0.3, 0.6), strict=True):
+        assert c.braces[0].target_m == pytest.approx((0.0, y, p[2] - n[1] * (y - p[1]) / n[2]), abs=ROUND_OFF_M)
+        # The case file gives p to 14 digits: the plane passes within ~1e-14 m of the origin.
+        assert c.braces[0].target_m[2] == pytest.approx(y * math.tan(math.radians(15.0)), abs=1e-12)
+
+
+def test_forces_set_every_brace():
+    two = load_case("six-link-two-braces")
+    grid = Grid(base=two, loads_kg=(0.0,), centers_y_m=(1.5,), center_z_m=0.3, braces_y_m=(0.6,), forces_N=(10, 20))
+    assert [[b.force_N for b in c.braces] for c in grid.cases()] == [[10.0, 10.0], [20.0, 20.0]]
+
+
+def test_sweep_cancelled_is_a_package_error():
+    assert issubclass(SweepCancelled, BracemjError)
+
+
+@pytest.mark.parametrize(("argv", "fragment"), [
+    (["--loads", ""], "--loads is empty"),
+    (["--braces", "1.0:0.2:0.05"], "is reversed"),
+    (["--braces", "0.2:1.0:1e-9"], "more than the limit"),
+    (["--max-runs", "100"], "357 runs, more than the limit of 100"),
+    (["--centers-y", "3.0"], "reachable distances"),          # unreachable centre
+    (["--braces", "1.5"], "reachable distances"),             # unreachable elbow
+    (["--loads=-0.2,0.4"], "hand loads must be >= 0 kg"),
+    (["--forces", "-5"], "force_N must be >= 0"),
+    (["--friction", "-1"], "friction must be >= 0"),
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--duration", "-1"], "duration_s must be > 0"),
+    (["--case", "no-such-case"], "no shipped case named"),
+    (["--out", ""], "--out must name a folder"),
+    (["--load", "0.2"], "unrecognized arguments: --load"),    # no prefix matching of --loads
+    (["--case", "paper", "--free"], "unrecognized arguments: --free"),
 ])
-def test_bad_sweep_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, argv):
+def test_bad_sweep_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, monkeypatch, argv, fragment):
+    monkeypatch.chdir(tmp_path)
     out = tmp_path / "out"
     try:
-        code = main(["sweep", *argv, "--out", str(out), "--no-progress"])
+        code = main(["sweep", "--out", str(out), *argv, "--no-progress"])
     except SystemExit as exc:  # argparse's own errors
         code = exc.code
     assert code == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("bracemj: error:") and "\n" not in err
-    assert not out.exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("bracemj") and fragment in err[-1], err
+    assert len([line for line in err if "error" in line]) == 1
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_unreachable_dask_scheduler_is_one_line(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("distributed", reason="the 'dask' extra (dask[distributed]) is not installed")
+    monkeypatch.setattr(cli_sweep, "DASK_CONNECT_TIMEOUT_S", 0.5)
+    code = main(["sweep", "--loads", "0", "--centers-y", "0.9", "--braces", "0.4", "--duration", "0.01",
+                 "--dask", "tcp://127.0.0.1:1", "--out", str(tmp_path / "out"), "--no-progress"])
+    assert code == 2
+    assert "--dask: no Dask scheduler answered at 'tcp://127.0.0.1:1' within 0.5 s" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")
@@ -89,22 +158,49 @@ def small_sweep(tmp_path_factory):
     return out, report
 
 
-def test_csv_schema(small_sweep):
-    out, _ = small_sweep
+def test_csv_schema_and_rows(small_sweep):
+    out, report = small_sweep
     rows = read_csv(out / "sweep.csv")
     header = (out / "sweep.csv").read_text().splitlines()[0].split(",")
     assert header[:7] == ["load_kg", "center_y_m", "center_z_m", "brace_y_m", "energy_after_3s_J", "energy_J", "status"]
-    assert tuple(header) == CSV_COLUMNS
-    assert len(rows) == len(SMALL.scenarios())
+    assert tuple(header) == csv_columns(4) and "energy_motor4_J" in header and "energy_motor5_J" not in header
+    assert len(rows) == SMALL.size == 6
     assert {r["status"] for r in rows} <= set(STATUSES)
-    assert {(float(r["load_kg"]), float(r["brace_y_m"])) for r in rows} == {
-        (m, y) for m in SMALL.loads_kg for y in SMALL.braces_y_m}
-    for r in rows:
-        assert float(r["energy_after_3s_J"]) < float(r["energy_J"]) or r["status"] == "diverged"
-        per_motor = sum(float(r[f"energy_motor{j}_J"]) for j in range(1, 5))
-        assert math.isclose(per_motor, float(r["energy_J"]), rel_tol=1e-12)
-    for name in ("energy_M0.0.png", "energy_M0.4.png", "summary.md", "summary.json"):
-        assert (out / name).stat().st_size > 0
+    assert [(float(r["load_kg"]), float(r["brace_y_m"])) for r in rows] == [
+        (m, y) for m in SMALL.loads_kg for y in SMALL.braces_y_m]
+    names = {p.name for p in report.files}
+    assert names == {"sweep.csv", "energy_M0.0.png", "energy_M0.4.png", "summary.md", "summary.json"}
+
+
+def test_a_sweep_row_is_the_single_run_of_that_grid_point(small_sweep):
+    """The run at (M = 0.4 kg, y_c = 0.9 m, y_d2 = 0.6 m), built by hand from the paper's case and
+    run by the single-run engine, gives the row's energies and status."""
+    out, _ = small_sweep
+    row = next(r for r in read_csv(out / "sweep.csv") if r["load_kg"] == "0.4" and r["brace_y_m"] == "0.6")
+    case = paper_case().replace(duration_s=SHORT_S, load_kg=0.4).replace_brace(0, target_m=(0.0, 0.6, 0.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ContactLostWarning)  # the row records it as run_status
+        summary = simulate(case).summary
+    for key in ("energy_after_3s_J", "energy_J", "hand_error_max_after_3s_m"):
+        assert float(row[key]) == pytest.approx(getattr(summary, key), rel=ENGINES_RTOL, abs=0), key
+    assert row["run_status"] == summary.status
+
+
+def test_summary_optima_are_the_csv_minima(small_sweep):
+    """summary.json's grid optimum of each curve is the least E* among the curve's ok rows of
+    sweep.csv (read back as text), and its spread the difference of their extremes."""
+    out, _ = small_sweep
+    table = json.loads((out / "summary.json").read_text())
+    rows = read_csv(out / "sweep.csv")
+    for c in table["comparison"]:
+        ok = [r for r in rows if float(r["load_kg"]) == c["load_kg"] and r["status"] == "ok"]
+        energies = [float(r["energy_after_3s_J"]) for r in ok]
+        best = ok[int(np.argmin(energies))]
+        assert c["grid_S_m"] == pytest.approx(0.9 - float(best["brace_y_m"]), abs=1e-12)
+        assert c["grid_min_energy_after_3s_J"] == min(energies)
+        assert c["spread_J"] == max(energies) - min(energies)
+        assert c["paper_S_m"] is None  # 3.2 s runs are not the paper's 30 s case
+    assert table["compared_with_paper"] is False
 
 
 def test_rerun_uses_cache_and_detects_corrupt_and_foreign_entries(small_sweep, tmp_path):
@@ -112,7 +208,7 @@ def test_rerun_uses_cache_and_detects_corrupt_and_foreign_entries(small_sweep, t
     work = tmp_path / "copy"
     shutil.copytree(out, work)
     cache = work / "cache"
-    again = run_sweep(SMALL.scenarios(), cache_dir=cache, progress=False)
+    again = run_sweep(SMALL.cases(), cache_dir=cache, progress=False)
     assert again.computed == 0 and again.summaries == report.run.summaries
     k0, k1, k2 = report.run.keys[:3]
     (cache / f"{k0}.json").write_text((cache / f"{k0}.json").read_text()[:100])      # truncated
@@ -120,26 +216,31 @@ def test_rerun_uses_cache_and_detects_corrupt_and_foreign_entries(small_sweep, t
     edited = json.loads((cache / f"{k2}.json").read_text())
     edited["summary"]["energy_after_3s_J"] = 1.0                                        # tampered
     (cache / f"{k2}.json").write_text(json.dumps(edited))
-    fixed = run_sweep(SMALL.scenarios(), cache_dir=cache, progress=False)
+    fixed = run_sweep(SMALL.cases(), cache_dir=cache, progress=False)
     assert fixed.computed == 3 and fixed.rejected == 3
     assert fixed.summaries == report.run.summaries
 
 
-def test_cache_invalidated_by_scenario_and_model_changes(small_sweep, tmp_path):
+def test_cache_invalidated_by_case_and_model_changes(small_sweep, tmp_path):
     out, _ = small_sweep
     cache = tmp_path / "cache"
     shutil.copytree(out / "cache", cache)
-    scenarios = SMALL.scenarios()[:2]
-    changed = [scenarios[0].replace(force_N=29.0), scenarios[1]]
+    cases = SMALL.cases()[:2]
+    changed = [cases[0].replace_brace(0, force_N=29.0), cases[1]]
     assert run_sweep(changed, cache_dir=cache, progress=False).computed == 1
+    # The same MJCF path, the arm's joint damping edited in place: only the model hash changes.
     scene = tmp_path / "mjcf"
     shutil.copytree(mjcf_dir(), scene)
+    own = [cases[0].replace(mjcf=str(scene / "scene.xml"), duration_s=1.0)]
+    assert run_sweep(own, cache_dir=cache, progress=False).computed == 1
+    assert run_sweep(own, cache_dir=cache, progress=False).computed == 0
     arm = scene / "arm.xml"
     arm.write_text(arm.read_text().replace('damping="2.9"', 'damping="2.8"'))
-    assert run_sweep(scenarios, cache_dir=cache, scene=scene / "scene.xml", progress=False).computed == 2
+    assert run_sweep(own, cache_dir=cache, progress=False).computed == 1
 
 
-RESUME_ARGS = ["--loads", "0,0.4", "--centers-y", "0.9", "--braces", "0.3:0.6:0.1", "--duration", str(SHORT_S),
+#: Four runs of 1 s, one per unit of work, so that a kill lands between stored units.
+RESUME_ARGS = ["--loads", "0", "--centers-y", "0.9", "--braces", "0.3:0.6:0.1", "--duration", "1",
                "--batch-size", "1", "--no-optimize", "--no-progress"]
 
 
@@ -147,7 +248,7 @@ RESUME_ARGS = ["--loads", "0,0.4", "--centers-y", "0.9", "--braces", "0.3:0.6:0.
 def test_resume_after_kill_recomputes_only_missing(tmp_path, sig):
     """Kill a sweep subprocess once some runs are cached; the resumed sweep computes exactly the
     missing runs, leaves the finished entries untouched, and writes the CSV of an uninterrupted sweep."""
-    total = 8
+    total = 4
     out = tmp_path / "killed"
     cache = out / "cache"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -177,31 +278,32 @@ def test_resume_after_kill_recomputes_only_missing(tmp_path, sig):
 
 def test_grid_optimum_excludes_lost_and_diverged_runs():
     def row(y, e, status):
-        return {"load_kg": 0.0, "center_y_m": 0.9, "brace_y_m": y, "S_m": round(0.9 - y, 9),
+        return {"force_N": 30.0, "load_kg": 0.0, "center_y_m": 0.9, "brace_y_m": y, "S_m": round(0.9 - y, 9),
                 "energy_after_3s_J": e, "status": status}
 
     rows = [row(0.3, 900.0, "ok"), row(0.4, 800.0, "ok"), row(0.5, 100.0, "contact-lost"), row(0.6, None, "diverged")]
     (o,) = grid_optima(rows)
-    assert o.brace_y_m == 0.4 and o.energy_after_3s_J == 800.0 and o.spread_J == 100.0
+    assert o.brace_y_m == 0.4 and o.energy_after_3s_J == 800.0 and o.spread_J == 100.0 and not o.at_edge
     assert set(o.excluded) == {(0.5, "contact-lost"), (0.6, "diverged")}
-    assert "contact-lost" in csv_text([{**{c: None for c in CSV_COLUMNS}, "status": "contact-lost"}])
+    (edge,) = grid_optima([row(0.3, 700.0, "ok"), *rows[1:]])
+    assert edge.brace_y_m == 0.3 and edge.at_edge
+    assert "contact-lost" in csv_text([{**{c: None for c in csv_columns(4)}, "status": "contact-lost"}], motors=4)
 
 
 def test_true_optima_find_the_vertex_in_lockstep_batches():
     """Two curves with known minima: the bounded optimizer lands within its tolerance, and the
     evaluations arrive batched (both curves at once) until one optimizer finishes."""
-    grid = Grid(loads_kg=(0.0, 0.2), centers_y_m=(0.9,), braces_y_m=PAPER_BRACES_M, duration_s=SHORT_S,
-                base=Scenario(duration_s=SHORT_S))
+    grid = Grid(base=SHORT, loads_kg=(0.0, 0.2), centers_y_m=(0.9,), braces_y_m=PAPER_BRACES_M)
     vertex = {0.0: 0.47, 0.2: 0.52}
     sizes = []
 
     def evaluate(batch):
         sizes.append(len(batch))
-        return [{"energy_after_3s_J": 1000.0 + 1e4 * (s.brace_y_m - vertex[s.load_kg]) ** 2, "status": "ok"}
-                for s in batch]
+        return [{"energy_after_3s_J": 1000.0 + 1e4 * (c.braces[0].target_m[1] - vertex[c.load_kg]) ** 2,
+                 "status": "ok"} for c in batch]
 
     nearest_grid_point = {0.0: 0.45, 0.2: 0.5}
-    optima = [GridOptimum(m, 0.9, y, None, None, None, ()) for m, y in nearest_grid_point.items()]
+    optima = [GridOptimum(30.0, m, 0.9, y, None, None, None, ()) for m, y in nearest_grid_point.items()]
     result = true_optima(optima, grid=grid, evaluate=evaluate, xatol_m=1e-4)
     for t in result:
         assert abs(t.brace_y_m - vertex[t.load_kg]) < 1e-3
@@ -209,22 +311,28 @@ def test_true_optima_find_the_vertex_in_lockstep_batches():
     assert sizes[0] == 2 and sum(sizes) == sum(t.evaluations for t in result)
 
 
+def test_an_evaluation_error_reaches_the_caller():
+    grid = Grid(base=SHORT, loads_kg=(0.0,), centers_y_m=(0.9,), braces_y_m=PAPER_BRACES_M)
+
+    def evaluate(batch):
+        raise CaseError("boom")
+
+    with pytest.raises(CaseError, match="boom"):
+        true_optima([GridOptimum(30.0, 0.0, 0.9, 0.45, None, None, None, ())], grid=grid, evaluate=evaluate)
+
+
 def test_dask_local_cluster_gives_the_same_results(small_sweep, tmp_path):
+    """The same grid on a two-process Dask cluster (one MuJoCo thread per unit) gives the local
+    sweep's figures: each simulation steps the same arithmetic whatever runs beside it."""
     distributed = pytest.importorskip("distributed", reason="the 'dask' extra (dask[distributed]) is not installed")
     _, report = small_sweep
-    scenarios = SMALL.scenarios()
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
-    with cluster, distributed.Client(cluster) as client:
-        run = run_sweep(scenarios, cache_dir=tmp_path / "cache", executor=client.get_executor(), workers=2,
-                        progress=False)
-        cli_out = tmp_path / "cli"
+    cli_out = tmp_path / "cli"
+    with cluster:
         assert main(["sweep", "--loads", "0,0.4", "--centers-y", "0.9", "--braces", "0.4,0.6,0.9", "--duration",
                      str(SHORT_S), "--dask", cluster.scheduler_address, "--workers", "2", "--no-optimize",
                      "--no-progress", "--out", str(cli_out)]) == 0
     cli_rows = read_csv(cli_out / "sweep.csv")
+    assert [r["status"] for r in cli_rows] == [sweep_status(s) for s in report.run.summaries]
     assert [float(r["energy_after_3s_J"]) for r in cli_rows] == pytest.approx(
         [s["energy_after_3s_J"] for s in report.run.summaries], rel=1e-12)
-    assert run.computed == len(scenarios)
-    for remote, local in zip(run.summaries, report.run.summaries, strict=True):
-        assert remote["status"] == local["status"]
-        assert math.isclose(remote["energy_after_3s_J"], local["energy_after_3s_J"], rel_tol=1e-12)

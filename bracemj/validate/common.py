@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bracemj.scenario import SETTLE_TIME_S
+from bracemj.case import SETTLE_TIME_S
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -22,8 +22,9 @@ if TYPE_CHECKING:
 #: Run lengths of the report: the full report and the short ``--quick`` runs of the tests.
 #: ``settle_s`` is where "after the transient" starts (the paper's 3 s; 1 s for quick runs,
 #: by then the winding currents (L/R = 0.17 s) and the contact force have settled). In the
-#: sliding run the elbow sticks until the moving set-point's PD force overcomes friction, at
-#: about 3 s; its window starts half a second later, past the stick-slip transition.
+#: sliding run the paper's elbow sticks until the moving set-point's PD force overcomes
+#: friction, at about 3.1 s; the window starts at 3.5 s, past the stick-slip transition (the
+#: residuals are further restricted to steady sliding, :mod:`bracemj.validate.eq1`).
 RUNS: dict[bool, dict[str, float]] = {
     False: {"duration_s": 10.0, "settle_s": SETTLE_TIME_S, "slide_duration_s": 6.0, "slide_settle_s": 3.5},
     True: {"duration_s": 2.0, "settle_s": 1.0, "slide_duration_s": 4.5, "slide_settle_s": 3.5},

@@ -1,21 +1,21 @@
-r"""Independent dynamics: MuJoCo's M (with reflected rotor inertia), bias forces, elbow and hand
-Jacobians and :math:`\dot J\dot q` against (a) finite differences of MuJoCo's own kinematics and
-(b) Pinocchio; and Pinocchio's rigid constrained dynamics against Eq. 1.
+r"""Independent dynamics of the case's arm: MuJoCo's M (with reflected rotor inertia), bias
+forces, the hand's and every braced site's Jacobian and :math:`\dot J\dot q` against (a) finite
+differences of MuJoCo's own kinematics and (b) Pinocchio; and Pinocchio's rigid constrained
+dynamics against Eq. 1.
 
 (a) From positions only: Jacobians by central differences of the site positions; M from the
-bodies' centre-of-mass and rotation Jacobians (differenced) plus the motors' k^2 I_m,
+bodies' centre-of-mass and rotation Jacobians (differenced) plus the joints' armature and the
+motors' k^2 I_m (from the case's motor table),
 
 .. math::
-    M = \sum_b m_b J_{c,b}^T J_{c,b} + J_{\omega,b}^T I_b J_{\omega,b} + \mathrm{diag}(k^2 I_m);
+    M = \sum_b m_b J_{c,b}^T J_{c,b} + J_{\omega,b}^T I_b J_{\omega,b} + \mathrm{diag}(I_a + k^2 I_m);
 
 gravity as the gradient of the potential energy and Coriolis/centrifugal forces from
 Lagrange's equations, :math:`c = \dot M \dot q - \tfrac12 \partial_q(\dot q^T M \dot q)`, with M
 differenced along the velocity; :math:`\dot J\dot q` by differencing J along the velocity.
 
-(b) Pinocchio parses ``mjcf/arm.xml`` itself (not ``MjSpec.to_xml()``, which writes 6
-significant digits and drops the hand load's inertial). Its parser ignores ``<dcmotor>`` (the
-armature k^2 I_m is added here); the hand load is appended at the hand frame; the total mass is
-compared with MuJoCo's rather than trusted.
+(b) Pinocchio parses the case's own MJCF (:mod:`bracemj.validate.pinocchio_arm`, which says
+what its parser leaves out and how it is put back).
 """
 
 from __future__ import annotations
@@ -26,10 +26,10 @@ import mujoco
 import numpy as np
 
 from bracemj import mjcompat
-from bracemj.errors import ModelError
-from bracemj.model import MOTORS, Arm, apply_scenario, compile_arm, load_spec, mjcf_dir
-from bracemj.scenario import Scenario
+from bracemj.case import Case
+from bracemj.model import Arm, build_model
 from bracemj.validate.common import Check, Section, Table
+from bracemj.validate.pinocchio_arm import PinocchioArm, PinocchioUnusable, pinocchio_available
 from bracemj.validate.trace import Trace
 
 #: Central differences with step EPS: truncation ~EPS^2 |f'''| ~ 1e-12 and round-off
@@ -44,20 +44,41 @@ PIN_TOL = 1e-10
 #: Pinocchio's KKT solution against Eq. 1: 30 N x cond(KKT) (~1e3) x 1e-16 ~ 1e-11 N.
 LAMBDA_TOL_N = 1e-9
 
-#: Random states: this many, from this seed; angles uniform in [-pi, pi], velocities
-#: normal with 1 rad/s spread.
+#: Random states: this many, from this seed; hinge angles uniform in [-pi, pi], slide
+#: positions in [-SLIDE_SPAN_M, SLIDE_SPAN_M], velocities normal with 1 rad/s (m/s) spread.
 N_STATES = {False: 25, True: 6}
 SEED = 20240601
+SLIDE_SPAN_M = 0.5
+
+#: The second hand load of the check [kg] (besides none): it tests where the load sits.
+HAND_LOAD_KG = 0.5
+
+#: The compared quantities and their units.
+QUANTITIES = (("M", "kg m^2"), ("bias", "N m"), ("jac", "m/rad"), ("jdot_qdot", "m/s^2"))
 
 
-def mujoco_terms(arm: Arm, data: mujoco.MjData, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
-    """M [kg m^2], bias [N m], elbow/hand Jacobians [m/rad] and Jdot qdot [m/s^2] from MuJoCo."""
+def sites(case: Case, arm: Arm) -> dict[str, int]:
+    """Site ids of the hand and of every braced site, by name."""
+    names = (case.hand, *(b.site for b in case.braces))
+    return {name: mujoco.mj_name2id(arm.model, mujoco.mjtObj.mjOBJ_SITE, name) for name in names}
+
+
+def reflected_armature(case: Case, arm: Arm) -> np.ndarray:
+    """k^2 I_m of each dof's motor from the case's motor table [kg m^2], in MuJoCo's dof order."""
+    out = np.zeros(arm.model.nv)
+    out[arm.dof_adr] = [case.motor(i).gear ** 2 * case.motor(i).armature_kgm2 for i in range(len(case.joints))]
+    return out
+
+
+def mujoco_terms(arm: Arm, data: mujoco.MjData, q: np.ndarray, v: np.ndarray, site_ids: dict[str, int]
+                 ) -> dict[str, np.ndarray]:
+    """M [kg m^2], bias [N m], each site's Jacobian [m/rad] and Jdot qdot [m/s^2] from MuJoCo."""
     m = arm.model
     data.qpos[:], data.qvel[:] = q, v
     mujoco.mj_forward(m, data)
     out: dict[str, np.ndarray] = {"M": mjcompat.full_mass_matrix(m, data, np.zeros((m.nv, m.nv))),
                                   "bias": data.qfrc_bias.copy()}
-    for name, site in (("elbow", arm.elbow_site), ("hand", arm.hand_site)):
+    for name, site in site_ids.items():
         jac, jdot = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         mjcompat.site_jacobian(m, data, jac, site)
         mjcompat.site_jacobian_dot(m, data, jdot, site)
@@ -66,24 +87,24 @@ def mujoco_terms(arm: Arm, data: mujoco.MjData, q: np.ndarray, v: np.ndarray) ->
     return out
 
 
-def _kinematics(arm: Arm, data: mujoco.MjData, q: np.ndarray) -> dict[str, np.ndarray]:
+def _kinematics(arm: Arm, data: mujoco.MjData, q: np.ndarray, site_ids: list[int]) -> dict[str, np.ndarray]:
     m = arm.model
     data.qpos[:] = q
     mujoco.mj_kinematics(m, data)
-    return {"sites": data.site_xpos[[arm.elbow_site, arm.hand_site]].copy(), "com": data.xipos.copy(),
+    return {"sites": data.site_xpos[site_ids].copy(), "com": data.xipos.copy(),
             "rot": data.ximat.reshape(-1, 3, 3).copy()}
 
 
-def _mass_from_kinematics(arm: Arm, data: mujoco.MjData, q: np.ndarray) -> np.ndarray:
+def _mass_from_kinematics(arm: Arm, data: mujoco.MjData, q: np.ndarray, armature: np.ndarray) -> np.ndarray:
     m = arm.model
     nv = m.nv
-    k0 = _kinematics(arm, data, q)
+    k0 = _kinematics(arm, data, q, [])
     jc = np.zeros((m.nbody, 3, nv))
     jw = np.zeros((m.nbody, 3, nv))
     for j in range(nv):
         dq = np.zeros(nv)
         dq[j] = EPS
-        kp, km = _kinematics(arm, data, q + dq), _kinematics(arm, data, q - dq)
+        kp, km = _kinematics(arm, data, q + dq, []), _kinematics(arm, data, q - dq, [])
         jc[:, :, j] = (kp["com"] - km["com"]) / (2 * EPS)
         rdot = (kp["rot"] - km["rot"]) / (2 * EPS)
         w = np.einsum("bij,bkj->bik", rdot, k0["rot"])  # skew(omega) = Rdot R^T
@@ -92,18 +113,11 @@ def _mass_from_kinematics(arm: Arm, data: mujoco.MjData, q: np.ndarray) -> np.nd
     for b in range(1, m.nbody):
         inertia = k0["rot"][b] @ np.diag(m.body_inertia[b]) @ k0["rot"][b].T
         mass += m.body_mass[b] * jc[b].T @ jc[b] + jw[b].T @ inertia @ jw[b]
-    return mass + np.diag(reflected_armature(arm))
-
-
-def reflected_armature(arm: Arm) -> np.ndarray:
-    """k^2 I_m per joint from the motors' constants [kg m^2] (joint i is driven by motor i)."""
-    ids = [mujoco.mj_name2id(arm.model, mujoco.mjtObj.mjOBJ_ACTUATOR, name) for name in MOTORS]
-    consts = [mjcompat.dcmotor_constants(arm.model, i) for i in ids]
-    return np.array([c["gear"] ** 2 * c["armature_kgm2"] for c in consts])
+    return mass + np.diag(armature)
 
 
 def _potential(arm: Arm, data: mujoco.MjData, q: np.ndarray) -> float:
-    k = _kinematics(arm, data, q)
+    k = _kinematics(arm, data, q, [])
     return float(-np.sum(arm.model.body_mass[:, None] * k["com"] * arm.model.opt.gravity))
 
 
@@ -113,24 +127,36 @@ def _mujoco_mass(arm: Arm, data: mujoco.MjData, q: np.ndarray) -> np.ndarray:
     return mjcompat.full_mass_matrix(arm.model, data, np.zeros((arm.model.nv, arm.model.nv)))
 
 
-def finite_difference_terms(arm: Arm, data: mujoco.MjData, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
-    """The quantities of :func:`mujoco_terms` from differences of MuJoCo's kinematics."""
+def finite_difference_terms(arm: Arm, data: mujoco.MjData, q: np.ndarray, v: np.ndarray, site_ids: dict[str, int],
+                            *, rotor_armature_kgm2: np.ndarray) -> dict[str, np.ndarray]:
+    """The quantities of :func:`mujoco_terms` from differences of MuJoCo's kinematics.
+
+    Args:
+        arm: The model.
+        data: A scratch MjData of it.
+        q: Joint positions [rad].
+        v: Joint velocities [rad/s].
+        site_ids: The sites, by name.
+        rotor_armature_kgm2: k^2 I_m per dof (:func:`reflected_armature`) [kg m^2].
+    """
     nv = arm.model.nv
-    out = {"M": _mass_from_kinematics(arm, data, q)}
+    ids = list(site_ids.values())
+    out = {"M": _mass_from_kinematics(arm, data, q, np.array(arm.model.dof_armature) + rotor_armature_kgm2)}
     grav = np.zeros(nv)
     dvtmv = np.zeros(nv)
-    jac = np.zeros((2, 3, nv))
+    jac = np.zeros((len(ids), 3, nv))
     for i in range(nv):
         dq = np.zeros(nv)
         dq[i] = EPS
         grav[i] = (_potential(arm, data, q + dq) - _potential(arm, data, q - dq)) / (2 * EPS)
         mp, mm = _mujoco_mass(arm, data, q + dq), _mujoco_mass(arm, data, q - dq)
         dvtmv[i] = v @ (mp - mm) @ v / (2 * EPS)
-        jac[:, :, i] = (_kinematics(arm, data, q + dq)["sites"] - _kinematics(arm, data, q - dq)["sites"]) / (2 * EPS)
+        jac[:, :, i] = (_kinematics(arm, data, q + dq, ids)["sites"]
+                        - _kinematics(arm, data, q - dq, ids)["sites"]) / (2 * EPS)
     mdot = (_mujoco_mass(arm, data, q + EPS * v) - _mujoco_mass(arm, data, q - EPS * v)) / (2 * EPS)
     out["bias"] = mdot @ v - 0.5 * dvtmv + grav
-    out["jac_elbow"], out["jac_hand"] = jac[0], jac[1]
-    for name, site in (("elbow", arm.elbow_site), ("hand", arm.hand_site)):
+    for k, (name, site) in enumerate(site_ids.items()):
+        out[f"jac_{name}"] = jac[k]
         jp, jm = np.zeros((3, nv)), np.zeros((3, nv))
         for sign, dst in ((1.0, jp), (-1.0, jm)):
             data.qpos[:] = q + sign * EPS * v
@@ -141,10 +167,12 @@ def finite_difference_terms(arm: Arm, data: mujoco.MjData, q: np.ndarray, v: np.
     return out
 
 
-def random_states(nv: int, *, count: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Reproducible random (q [rad], qdot [rad/s]) pairs (see :data:`SEED`)."""
+def random_states(model: mujoco.MjModel, *, count: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Reproducible random (q [rad or m], qdot [rad/s or m/s]) pairs (see :data:`SEED`)."""
     rng = np.random.default_rng(SEED)
-    return [(rng.uniform(-np.pi, np.pi, nv), rng.normal(0.0, 1.0, nv)) for _ in range(count)]
+    hinge = model.jnt_type[model.dof_jntid] == mujoco.mjtJoint.mjJNT_HINGE
+    span = np.where(hinge, np.pi, SLIDE_SPAN_M)
+    return [(rng.uniform(-span, span), rng.normal(0.0, 1.0, model.nv)) for _ in range(count)]
 
 
 def _max_diff(a: list[dict[str, np.ndarray]], b: list[dict[str, np.ndarray]], key: str) -> float:
@@ -152,124 +180,79 @@ def _max_diff(a: list[dict[str, np.ndarray]], b: list[dict[str, np.ndarray]], ke
     return float(max(np.max(np.abs(x[k] - y[k])) for x, y in zip(a, b, strict=True) for k in keys))
 
 
-def pinocchio_available() -> str | None:
-    """None when Pinocchio imports, else the reason it does not."""
+def _load_checks(case: Case, *, quick: bool, pin_reason: str | None
+                 ) -> tuple[list[Check], tuple[Any, ...] | None, str | None, tuple[str, ...]]:
+    """The checks at one hand load; also the mass table row, why Pinocchio was skipped (None
+    if it ran) and Pinocchio's notes."""
+    arm = build_model(case)
+    data = mujoco.MjData(arm.model)
+    ids = sites(case, arm)
+    rotor = reflected_armature(case, arm)
+    states = random_states(arm.model, count=N_STATES[quick])
+    mj = [mujoco_terms(arm, data, q, v, ids) for q, v in states]
+    fd = [finite_difference_terms(arm, data, q, v, ids, rotor_armature_kgm2=rotor) for q, v in states]
+    tag, key = f"load {case.load_kg:g} kg", f"load_{case.load_kg:g}"
+    checks = [Check(f"dynamics.fd.{q}.{key}", f"{tag}: max |MuJoCo - finite differences of MuJoCo's kinematics| of "
+                    f"{q} over {len(states)} random states", _max_diff(mj, fd, q), unit, tolerance=FD_TOL[q])
+              for q, unit in QUANTITIES]
+    if pin_reason is not None:
+        return checks, None, pin_reason, ()
     try:
-        import pinocchio  # noqa: F401
-    except ImportError as exc:
-        return f"Pinocchio is not installed ({exc}); pip install 'bracemj[validation]'"
-    return None
+        pa = PinocchioArm(case, arm, rotor_armature_kgm2=rotor)
+    except PinocchioUnusable as exc:
+        return checks, None, str(exc), ()
+    pn = [pa.terms(q, v) for q, v in states]
+    checks += [Check(f"dynamics.pin.{q}.{key}", f"{tag}: max |MuJoCo - Pinocchio| of {q} over {len(states)} random "
+                     "states", _max_diff(mj, pn, q), unit, tolerance=PIN_TOL) for q, unit in QUANTITIES]
+    return checks, (tag, pa.parsed_mass_kg, mjcompat.total_mass(arm.model)), None, pa.notes
 
 
-class PinocchioArm:
-    """The arm parsed by Pinocchio from the scenario's MJCF, with the parser's gaps filled.
+def kkt_check(tr: Trace, *, quick: bool) -> Check:
+    """Pinocchio's rigid constrained dynamics against Eq. 1 at states of a braced run with K = 0."""
+    pa = PinocchioArm(tr.case, tr.arm, rotor_armature_kgm2=reflected_armature(tr.case, tr.arm))
+    contact = tr.in_contact.all(axis=1)
+    sel = np.flatnonzero(contact)[:: max(1, int(contact.sum()) // N_STATES[quick])]
+    lam = np.array([pa.rigid_normal_forces(tr.qpos_before[k], tr.qvel_before[k],
+                                           tr.qfrc_actuator[k] + tr.qfrc_passive[k]) for k in sel])
+    return Check("dynamics.pin.kkt_vs_eq1_N", f"max |Pinocchio's rigid constrained-dynamics forces - Eq. 1's f_n| over "
+                 f"the braces at {sel.size} states of the frictionless run (same applied torque)",
+                 float(np.max(np.abs(lam - tr.f_eq1_N[sel]))), "N", tolerance=LAMBDA_TOL_N)
 
-    Attributes:
-        model: The pinocchio Model.
-        data: Its Data.
-        frames: Frame ids of the ``elbow`` and ``hand`` sites.
-        parsed_mass_kg: Total mass as parsed, before the hand load is added back [kg].
+
+def run(case: Case, *, quick: bool, traces: dict[str, Trace]) -> Section:
+    """The dynamics family for the case's arm without and with a hand load.
+
+    Args:
+        case: The case.
+        quick: Fewer random states.
+        traces: The Eq. 1 regimes; the frictionless one (K = 0) supplies states for the KKT check.
     """
-
-    def __init__(self, scenario: Scenario, arm: Arm) -> None:
-        import pinocchio as pin
-
-        self.pin = pin
-        model = pin.buildModelFromMJCF(str(mjcf_dir() / "arm.xml"))
-        self.frames = {name: model.getFrameId(name) for name in ("elbow", "hand")}
-        self.parsed_mass_kg = float(sum(inertia.mass for inertia in model.inertias))
-        if scenario.load_kg > 0.0:
-            hand = model.frames[self.frames["hand"]]
-            model.appendBodyToJoint(hand.parentJoint, pin.Inertia(scenario.load_kg, np.zeros(3), np.zeros((3, 3))),
-                                    hand.placement)
-        total = float(sum(inertia.mass for inertia in model.inertias))
-        if abs(total - mjcompat.total_mass(arm.model)) > 1e-12:
-            raise ModelError(f"Pinocchio parsed a total mass of {total:g} kg, MuJoCo has "
-                             f"{mjcompat.total_mass(arm.model):g} kg")
-        names = [model.names[j] for j in range(1, model.njoints)]
-        if names != [arm.model.joint(j).name for j in range(arm.model.njnt)]:
-            raise ModelError(f"Pinocchio's joint order {names} differs from MuJoCo's")
-        model.armature = reflected_armature(arm)
-        model.gravity.linear = np.array(arm.model.opt.gravity)
-        self.model = model
-        self.data = model.createData()
-
-    def terms(self, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
-        """The quantities of :func:`mujoco_terms` from Pinocchio's algorithms."""
-        pin, model, data = self.pin, self.model, self.data
-        mass = pin.crba(model, data, q)
-        mass = np.triu(mass) + np.triu(mass, 1).T  # crba fills the upper triangle only
-        out = {"M": mass, "bias": pin.nonLinearEffects(model, data, q, v).copy()}
-        pin.computeJointJacobians(model, data, q)
-        pin.forwardKinematics(model, data, q, v, np.zeros(model.nv))
-        pin.updateFramePlacements(model, data)
-        for name, fid in self.frames.items():
-            out[f"jac_{name}"] = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
-            out[f"jdot_qdot_{name}"] = np.array(
-                pin.getFrameClassicalAcceleration(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear)
-        return out
-
-    def rigid_normal_force(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> float:
-        """Normal force [N] of the rigid constraint z_2 = 0 from Pinocchio's KKT forward dynamics.
-
-        Args:
-            q: Joint angles [rad].
-            v: Joint velocities [rad/s].
-            tau: All non-constraint generalized forces except bias: actuator + passive [N m].
-        """
-        t = self.terms(q, v)
-        jac = t["jac_elbow"][2:3]
-        drift = t["jdot_qdot_elbow"][2:3]
-        self.pin.forwardDynamics(self.model, self.data, q, v, tau, jac, drift)
-        return float(self.data.lambda_c[0])
-
-
-def run(*, quick: bool, trace: Trace) -> Section:
-    """The dynamics family; ``trace`` (the braced sticking run) supplies states for the KKT check."""
+    loads = sorted({0.0, HAND_LOAD_KG, case.load_kg})
     checks: list[Check] = []
-    rows: list[tuple[Any, ...]] = []
-    scenarios = (Scenario(), Scenario(load_kg=0.5))
-    pin_reason = pinocchio_available()
-    for sc in scenarios:
-        arm = compile_arm(apply_scenario(load_spec(), sc))
-        data = mujoco.MjData(arm.model)
-        states = random_states(arm.model.nv, count=N_STATES[quick])
-        mj = [mujoco_terms(arm, data, q, v) for q, v in states]
-        fd = [finite_difference_terms(arm, data, q, v) for q, v in states]
-        tag = f"load {sc.load_kg:g} kg"
-        for key, unit in (("M", "kg m^2"), ("bias", "N m"), ("jac", "m/rad"), ("jdot_qdot", "m/s^2")):
-            checks.append(Check(f"dynamics.fd.{key}.load_{sc.load_kg:g}", f"{tag}: max |MuJoCo - finite differences "
-                                f"of MuJoCo's kinematics| of {key} over {len(states)} random states",
-                                _max_diff(mj, fd, key), unit, tolerance=FD_TOL[key]))
-        if pin_reason is None:
-            pa = PinocchioArm(sc, arm)
-            pn = [pa.terms(q, v) for q, v in states]
-            rows.append((tag, pa.parsed_mass_kg, mjcompat.total_mass(arm.model)))
-            for key, unit in (("M", "kg m^2"), ("bias", "N m"), ("jac", "m/rad"), ("jdot_qdot", "m/s^2")):
-                checks.append(Check(f"dynamics.pin.{key}.load_{sc.load_kg:g}", f"{tag}: max |MuJoCo - Pinocchio| of "
-                                    f"{key} over {len(states)} random states", _max_diff(mj, pn, key), unit,
-                                    tolerance=PIN_TOL))
-    if pin_reason is None:
-        pa = PinocchioArm(trace.scenario, trace.arm)
-        sel = np.flatnonzero(trace.in_contact)[:: max(1, int(trace.in_contact.sum()) // N_STATES[quick])]
-        lam = np.array([pa.rigid_normal_force(trace.qpos_before[k], trace.qvel_before[k],
-                                              trace.qfrc_actuator[k] + trace.qfrc_passive[k]) for k in sel])
-        checks.append(Check("dynamics.pin.kkt_vs_eq1_N", f"max |Pinocchio's rigid constrained-dynamics force - "
-                            f"Eq. 1's f_n| at {sel.size} states of the braced run (same applied torque)",
-                            float(np.max(np.abs(lam - trace.f_eq1_N[sel]))), "N", tolerance=LAMBDA_TOL_N))
+    rows = []
+    reason = pinocchio_available()
+    notes: tuple[str, ...] = ()
+    for load in loads:
+        c, row, reason, pin_notes = _load_checks(case.replace(load_kg=load), quick=quick, pin_reason=reason)
+        checks += c
+        if row is not None:
+            rows.append(row)
+            notes = pin_notes  # the loaded arm's (it says what was done with the load)
+    if reason is None and "frictionless" in traces:
+        checks.append(kkt_check(traces["frictionless"], quick=quick))
+    site_names = ", ".join((case.hand, *(b.site for b in case.braces)))
     explanation = (
-        "MuJoCo's mass matrix (rotor inertia k^2 I_m included), bias forces, elbow and hand Jacobians and Jdot qdot "
-        "are compared with finite differences of MuJoCo's own kinematics (positions only: the dynamics are "
-        "rebuilt from Lagrange's equations) and with Pinocchio, at random states, for the arm without and with "
-        "a 0.5 kg hand load.",
-        "Pinocchio parses mjcf/arm.xml (MjSpec.to_xml() rounds to 6 digits and drops the hand load's inertial). Its "
-        "MJCF parser ignores <dcmotor> (the armature k^2 I_m is set here from the motor constants); the hand load "
-        "is appended at the hand frame; the total mass is asserted against MuJoCo's.",
-        "This check found that the hand load sat 0.5 m beyond the hand (MjSpec's unset ipos); bracemj.model now "
-        "places it at the hand.",
-        "Pinocchio's rigid constrained forward dynamics (KKT, constraint z_2 = 0 with drift Jdot qdot) at states of "
-        "the braced run, with MuJoCo's applied and passive torques, gives the same normal force as Eq. 1.",
+        f"MuJoCo's mass matrix (rotor inertia k^2 I_m included), bias forces, the Jacobians and Jdot qdot of the sites "
+        f"{site_names} are compared with finite differences of MuJoCo's own kinematics (positions only: the "
+        "dynamics are rebuilt from Lagrange's equations) and with Pinocchio, at random states, for the arm "
+        f"without and with a {HAND_LOAD_KG:g} kg hand load.",
+        *notes,
+        "This check once found the hand load 0.5 m beyond the hand (MjSpec's unset ipos); bracemj.model places it "
+        "at the hand.",
+        "Pinocchio's rigid constrained forward dynamics (KKT, constraints C_i = 0 with their drift, normals and "
+        "curvature from Pinocchio's kinematics) at states of the frictionless run, with MuJoCo's applied and "
+        "passive torques, gives the same normal forces as Eq. 1.",
     )
     tables = (Table("Total mass [kg]", ("model", "parsed by Pinocchio", "MuJoCo"), tuple(rows)),) if rows else ()
     return Section("dynamics", "Independent dynamics", explanation, tuple(checks), (), tables,
-                   skipped=None if pin_reason is None else f"Pinocchio checks skipped: {pin_reason}")
+                   skipped=None if reason is None else f"Pinocchio checks skipped: {reason}")

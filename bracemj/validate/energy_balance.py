@@ -1,6 +1,6 @@
 r"""Energy balances of the motors and of the arm, step by step as MuJoCo integrates them.
 
-Motor i (Eq. 21 with the gear, :math:`L\dot I = v - RI - Kk\dot q`): over a step MuJoCo holds
+Motor i (Eq. 21 with the gear, :math:`L\dot I = v - RI - Kk\dot q_i`, q_i its joint): over a step MuJoCo holds
 v and the back-EMF :math:`e = Kk\dot q_k`, so the current is an exponential towards
 :math:`I_\infty = (v - e)/R` with time constant :math:`\tau = L/R`, and
 
@@ -16,6 +16,9 @@ Arm: shaft work (``qfrc_actuator``) = change of kinetic + potential energy (MuJo
 friction) - work of the contact force (``qfrc_constraint``). Powers are taken at the step's
 mean velocity (v_k + v_{k+1}) / 2. MuJoCo's semi-implicit step is first order, so the
 balance closes to O(h): the gap halves with h, which the report shows by running at h / 2.
+
+The run is the case as given (its own friction and controller), braced or free, over the
+report's run length.
 """
 
 from __future__ import annotations
@@ -23,8 +26,8 @@ from __future__ import annotations
 import numpy as np
 
 from bracemj import mjcompat
+from bracemj.case import Case
 from bracemj.energy import step_energy
-from bracemj.scenario import Scenario
 from bracemj.validate.common import RUNS, Check, Plot, Section, Table, figure_png, new_figure
 from bracemj.validate.trace import Trace, record
 
@@ -40,12 +43,14 @@ ORDER_TOL = 0.1
 
 
 def motor_terms(tr: Trace) -> dict[str, np.ndarray]:
-    """Per-step, per-motor energies [J]: input, copper, magnetic, shaft (steps, nu)."""
-    arm, h = tr.arm, tr.scenario.timestep_s
+    """Per-step, per-motor energies [J]: input, copper, magnetic, shaft (steps, nu); motor i
+    drives the case's joint i (dof ``arm.dof_adr[i]``)."""
+    arm, h = tr.arm, tr.case.timestep_s
     r, ell, k_m, gear = arm.resistance_ohm, arm.inductance_H, arm.motorconst_Nm_per_A, arm.gear
     v, i0, i1 = tr.ctrl_V, tr.act_before, tr.act_after
-    e = k_m * gear * tr.qvel_before
-    e_in = step_energy(voltage_V=v, current_before_A=i0, current_after_A=i1, joint_velocity_rad_per_s=tr.qvel_before,
+    qdot = tr.qvel_before[:, arm.dof_adr]
+    e = k_m * gear * qdot
+    e_in = step_energy(voltage_V=v, current_before_A=i0, current_after_A=i1, joint_velocity_rad_per_s=qdot,
                        resistance_ohm=r, inductance_H=ell, motorconst_Nm_per_A=k_m, gear=gear, timestep_s=h)
     charge = ((v - e) * h - ell * (i1 - i0)) / r  # the step's charge [C]; e_in = v * charge
     tau = ell / r
@@ -60,7 +65,7 @@ def motor_terms(tr: Trace) -> dict[str, np.ndarray]:
 
 def arm_terms(tr: Trace) -> dict[str, float]:
     """Arm energies over the run [J] (steps 0 .. n-2, so that x_{k+1} is recorded)."""
-    h = tr.scenario.timestep_s
+    h = tr.case.timestep_s
     vbar = 0.5 * (tr.qvel_before + tr.qvel_after)[:-1]
     damping = mjcompat.joint_damping(tr.arm.model)
     pe, ke = tr.energy_J[:, 0], tr.energy_J[:, 1]
@@ -77,12 +82,25 @@ def _arm_gap(terms: dict[str, float]) -> float:
     return terms["shaft"] - (terms["kinetic"] + terms["potential"] + terms["viscous"] - terms["contact"])
 
 
-def run(*, quick: bool) -> Section:
-    """The energy family: the braced paper case (mu = 0.5) at h and h / 2."""
-    r = RUNS[quick]
-    base = Scenario(duration_s=r["duration_s"])
-    tr = record(base)
-    tr_half = record(base.replace(timestep_s=base.timestep_s / 2))
+def energy_case(case: Case, *, quick: bool) -> Case:
+    """The case the energy family runs: the case as given, over the report's run length."""
+    return case.replace(duration_s=RUNS[quick]["duration_s"])
+
+
+def run(case: Case, *, quick: bool, traces: dict[str, Trace]) -> Section:
+    """The energy family: the case at h and h / 2 (a recorded trace of the same run is reused).
+
+    Args:
+        case: The case.
+        quick: Short runs.
+        traces: Already recorded runs (the Eq. 1 regimes); one whose case is
+            :func:`energy_case` is reused.
+    """
+    base = energy_case(case, quick=quick)
+    tr = next((t for t in traces.values() if t.case == base), None)
+    if tr is None:
+        tr = record(base)
+    tr_half = record(base.replace(timestep_s=base.timestep_s / 2), forces_only=True)
     mt = {k: v.sum(axis=0) for k, v in motor_terms(tr).items()}
     motor_gap = mt["input"] - mt["copper"] - mt["magnetic"] - mt["shaft"]
     total_in = float(mt["input"].sum())
@@ -106,11 +124,11 @@ def run(*, quick: bool) -> Section:
     ]
     names = ("input", "copper", "magnetic", "shaft")
     motor_table = Table("Motor energies over the run [J]", ("motor", *names, "input - rest"),
-                        tuple((f"motor {i + 1}", *(float(mt[n][i]) for n in names), float(motor_gap[i]))
-                              for i in range(len(motor_gap))))
+                        tuple((f"motor_{j}", *(float(mt[n][i]) for n in names), float(motor_gap[i]))
+                              for i, j in enumerate(case.joints)))
     arm_names = ("shaft", "kinetic", "potential", "viscous", "contact")
     arm_table = Table("Arm energies over the run [J]", ("h [s]", *arm_names, "gap"),
-                      tuple((t.scenario.timestep_s, *(a[n] for n in arm_names), _arm_gap(a))
+                      tuple((t.case.timestep_s, *(a[n] for n in arm_names), _arm_gap(a))
                             for t, a in ((tr, at), (tr_half, at_half))))
     e_steps = motor_terms(tr)
     fig, (ax,) = new_figure(rows=1, height=3.4)
@@ -119,12 +137,15 @@ def run(*, quick: bool) -> Section:
     ax.set_xlabel("t [s]")
     ax.set_ylabel("cumulative energy [J]")
     ax.legend(fontsize=8)
+    kind = "braced" if case.active_braces else "free"
     plot = Plot("Where the electrical energy goes", figure_png(fig),
-                "Cumulative input, copper loss, magnetic energy and shaft work of the four motors, braced paper case.")
+                f"Cumulative input, copper loss, magnetic energy and shaft work of the {len(case.joints)} motors, "
+                f"{kind} case {case.name!r}.")
     explanation = (
         "Motors: within a step MuJoCo holds v and the back-EMF and integrates the winding current exactly, so "
         "input = copper loss + magnetic energy + shaft work closes to round-off when the copper loss is the "
-        "integral of the exponential current started at I_k and the input uses MuJoCo's I_{k+1}.",
+        "integral of the exponential current started at I_k and the input uses MuJoCo's I_{k+1}; the table gives "
+        "each motor's balance.",
         "Arm: shaft work = d(kinetic + potential) + viscous loss - contact work. The step is semi-implicit (first "
         "order): forces of x_k, damping at v_{k+1}, positions advanced with v_{k+1}; any quadrature of the powers "
         "therefore closes only to O(h). The report runs the case again at h / 2 and the gap halves.",

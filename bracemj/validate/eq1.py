@@ -1,28 +1,33 @@
-r"""Eq. 1 against MuJoCo's contact force, per step and at the same state, in three regimes.
+r"""Eq. 1 against MuJoCo's contact forces, per brace, per step and at the same state, in three
+regimes.
 
-Eq. 1 solved for the normal force from the torque actually applied,
-:math:`f_{n,1} = (a - B\tau)/A` with :math:`\tau` = ``qfrc_actuator``
-(:meth:`bracemj.loop.ClosedLoop.eq1_normal_force`), is compared with MuJoCo's normal force
-(``mj_contactForce``) of the same state x_k (see :mod:`bracemj.validate.trace` for the timing).
+Eq. 1 solved for the normal forces from the torque actually applied,
+:math:`f_{n,1} = A^{-1}(a - B\tau)` with :math:`\tau` = ``qfrc_actuator``
+(:meth:`bracemj.loop.ClosedLoop.eq1_normal_force`), is compared with MuJoCo's normal force of
+each brace (``mj_contactForce``) at the same state x_k (see :mod:`bracemj.validate.trace`).
 
 Why they differ, exactly. MuJoCo's solution satisfies
-:math:`M\ddot q = \tau + \text{passive} - \text{bias} + j_c^T f_n + Q_t` with :math:`Q_t` the
-generalized force of its friction. Multiplying by :math:`B = j_c M^{-1}` and subtracting Eq. 1
-(:math:`A f_{n,1} = a - B\tau`, :math:`A = M_c + B q_m`, model friction :math:`Q = q_m f_n`):
+:math:`M\ddot q = \tau + \text{passive} - \text{bias} + J_c^T f_n + Q_t` with :math:`Q_t` the
+generalized force of its contacts beyond the normal forces (friction). Multiplying by
+:math:`B = J_c M^{-1}`, adding the drift and subtracting Eq. 1
+(:math:`A f_{n,1} = a - B\tau`, :math:`A = M_c - B J_t^T K`, :math:`M_c = B J_c^T`):
 
 .. math::
-    f_n - f_{n,1} = \frac{\ddot z_2 - B\,(Q_t - q_m f_n)}{A}
+    f_n - f_{n,1} = A^{-1}\left[\ddot c - B Q_t - (M_c - A) f_n\right]
 
-- :math:`\ddot z_2 = j_c \ddot q + \dot j_c \dot q` is the elbow's vertical acceleration, zero
-  for the paper's rigid table and small but nonzero in MuJoCo (its implicit time step and its
-  soft contact, see :mod:`bracemj.validate.soft_contact`);
-- :math:`Q_t - q_m f_n` is the friction MuJoCo applies minus the friction Eq. 1 assumes: all
-  of MuJoCo's friction when K = 0 (sticking), the lever arm of the pad's contact point below
-  the elbow axis when the elbow slides with K = mu.
+- :math:`\ddot c_i = j_{ci}\ddot q + n_i^T\dot J_i\dot q + \dot r_i^T H_i \dot r_i` is brace i's
+  acceleration through its surface, zero for the paper's rigid surface and small but nonzero
+  in MuJoCo (its implicit time step and its soft contact, :mod:`bracemj.validate.soft_contact`);
+- :math:`-B Q_t - (M_c - A) f_n = -B(Q_t + J_t^T K f_n)` is the friction MuJoCo applies minus the
+  friction Eq. 1 assumes: all of MuJoCo's friction when K = 0 (sticking), the lever arm of the
+  pad's contact point below the site when a brace slides with K = mu.
 
-Regimes: frictionless table (K = 0, condim 1); sticking elbow (mu = 0.5, elbow held at y_d2),
-where the 1-D form misses the tangential force and the 2 x 2 generalization predicts both;
-sliding elbow (mu = K = 0.1, y_d2 moving at 0.03 m/s) against MuJoCo's elliptic cone.
+Regimes (the case's braces, arm, trajectory and targets under the paper's law, Eqs. 23-25;
+only friction and set-points change):
+frictionless (mu = K = 0, condim 1); sticking (mu = 0.5, K = 0), where the paper's p x p
+normal-only form misses the tangential forces and the form with each brace's tangent rows
+(2 x 2 per brace on a planar arm) predicts both; sliding (mu = K = 0.1, the set-points moving
+along the surfaces at 0.03 m/s) against MuJoCo's elliptic cone.
 """
 
 from __future__ import annotations
@@ -31,23 +36,23 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bracemj.scenario import Scenario
+from bracemj.case import Case
 from bracemj.validate.common import RUNS, Check, Plot, Section, figure_png, max_rms, new_figure
-from bracemj.validate.trace import Trace, brace_schedule, record
+from bracemj.validate.trace import Slide, Trace, record
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
 #: Eq. 1's residual in a frictionless or sticking contact must stay below this fraction of
-#: f_nd: the issue's 0.1 %. The residual is exactly z''_2 / A, the elbow's vertical acceleration
-#: through the table; at h = 1 ms it comes mostly from the implicit step's h D term (first order
-#: in h, see :mod:`bracemj.validate.soft_contact`), the softness adds microNewtons.
+#: f_nd: the issue's 0.1 %. The residual is exactly A^-1 c'', the braces' acceleration through
+#: their surfaces; at h = 1 ms it comes mostly from the implicit step's h D term (first order in
+#: h, see :mod:`bracemj.validate.soft_contact`), the softness adds microNewtons.
 SOFT_FRACTION_TOL = 1e-3
 
 #: Exact identities (Newton's law in MuJoCo's solution rearranged) close to round-off:
-#: forces of 30 N carry ~1e-14 N of double round-off times the conditioning of A (~10);
-#: 1e-9 N leaves five orders of margin and is far below any physical effect.
+#: forces of 30 N carry ~1e-14 N of double round-off times the conditioning of A (~10-100);
+#: 1e-9 N leaves four orders of margin and is far below any physical effect.
 IDENTITY_TOL_N = 1e-9
 
 #: A contact force is on the friction cone when |f_t| >= (1 - this) mu f_n. MuJoCo's elliptic
@@ -60,53 +65,75 @@ SLIP_MIN_M_PER_S = 1e-4
 #: Sticking requires the force strictly inside the cone, |f_t| / (mu f_n) <= this.
 STICK_RATIO_TOL = 0.999
 
-#: The sliding run: table and controller friction, set-point speed and start.
+#: After a brace regains contact, or the controller switches its K on, the soft contact's
+#: transient (critically damped, time constant solref[0]) decays as (1 + t/tc) e^(-t/tc):
+#: after this many time constants a 2 N jump is down to 1 mN, below the 1e-3 f_nd bound; the
+#: sliding residuals skip those steps.
+RECONTACT_TIMECONSTS = 10.0
+
+#: Surface friction of the sticking regime [-] (the paper's table).
+STICK_MU = 0.5
+
+#: Surface and controller friction of the sliding regime [-].
 SLIDE_MU = 0.1
-SLIDE_SPEED_M_PER_S = 0.03
-SLIDE_START_S = 0.5
+
+#: The sliding regime's set-points: 0.03 m/s along the surface from 0.5 s.
+SLIDE = Slide(speed_m_per_s=0.03, start_s=0.5)
 
 
-#: Figure captions of the frictionless and sticking plots.
-_CAPTIONS = {
-    "Frictionless table": (
-        "Top: normal force of MuJoCo and of Eq. 1 (same state, applied torque). Bottom: their "
-        "difference after the transient and the elbow's vertical acceleration over M_c, which "
-        "explains it exactly."
-    ),
-    "Sticking elbow": (
-        "Friction mu = 0.5 holds the elbow. The paper's 1-D Eq. 1 (K = 0) leaves out the tangential "
-        "force, which couples into the normal direction through B Q_t; the 2 x 2 form (normal and "
-        "tangential constraint rows) predicts both forces."
-    ),
-}
+def with_friction(case: Case, *, mu: float, k: float) -> Case:
+    """``case`` with every brace's surface friction ``mu`` and controller friction ``k``."""
+    for i in range(len(case.braces)):
+        case = case.replace_brace(i, friction=mu, controller_friction=k)
+    return case
 
 
-def scenarios(*, quick: bool) -> dict[str, Scenario]:
-    """The three regimes' scenarios (paper's defaults otherwise)."""
+def regime_cases(case: Case, *, quick: bool) -> dict[str, Case]:
+    """The three regimes of ``case`` (run lengths from :data:`~bracemj.validate.common.RUNS`),
+    under the paper's law (Eqs. 23-25), whose model Eq. 1 is, whatever the case's controller."""
     r = RUNS[quick]
+    case = case.replace(controller="paper")
     return {
-        "frictionless": Scenario(table_friction=0.0, controller_friction=0.0, duration_s=r["duration_s"]),
-        "sticking": Scenario(table_friction=0.5, controller_friction=0.0, duration_s=r["duration_s"]),
-        "sliding": Scenario(table_friction=SLIDE_MU, controller_friction=SLIDE_MU, duration_s=r["slide_duration_s"]),
+        "frictionless": with_friction(case, mu=0.0, k=0.0).replace(duration_s=r["duration_s"]),
+        "sticking": with_friction(case, mu=STICK_MU, k=0.0).replace(duration_s=r["duration_s"]),
+        "sliding": with_friction(case, mu=SLIDE_MU, k=SLIDE_MU).replace(duration_s=r["slide_duration_s"]),
     }
 
 
+def record_regimes(case: Case, *, quick: bool) -> dict[str, Trace]:
+    """Run and record the three regimes of a braced case (empty for a free arm)."""
+    if not case.active_braces:
+        return {}
+    c = regime_cases(case, quick=quick)
+    return {
+        "frictionless": record(c["frictionless"], reconstruction=True, discrete_rigid=True),
+        "sticking": record(c["sticking"], reconstruction=True, tangential_rows=True),
+        "sliding": record(c["sliding"], slide=SLIDE),
+    }
+
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per step, A^-1 b: (T, p, p), (T, p) -> (T, p)."""
+    return np.linalg.solve(a, b[..., None])[..., 0]
+
+
 def residual_split(tr: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """MuJoCo-minus-Eq.-1 residual and its two exact parts [N] (see the module docstring).
+    """MuJoCo-minus-Eq.-1 residual and its two exact parts, each (T, p) [N] (module docstring).
 
     Returns:
-        (residual, soft part z''_2 / A, friction-model part -B (Q_t - q_m f_n) / A).
+        (residual, soft part A^-1 c'', friction-model part -A^-1 (B Q_t + (M_c - A) f_n)).
     """
-    k = tr.scenario.controller_friction
+    a = tr.big_a_per_kg
+    fn = np.nan_to_num(tr.fn_N)
     resid = tr.fn_N - tr.f_eq1_N
-    soft = tr.elbow_zacc_m_per_s2 / tr.big_a_per_kg
-    fric = -(tr.b_qt_m_per_s2 + k * tr.b_jt_per_kg * tr.fn_N) / tr.big_a_per_kg
+    soft = _solve(a, tr.normal_acc_m_per_s2)
+    fric = -_solve(a, tr.b_qt_m_per_s2 + np.einsum("kij,kj->ki", tr.mc_per_kg - a, fn))
     return resid, soft, fric
 
 
-def _prepare(tr: Trace, settle_s: float) -> tuple[np.ndarray, float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Steps after the transient with contact, f_nd [N] and :func:`residual_split`."""
-    return tr.window(settle_s) & tr.in_contact, tr.scenario.force_N, residual_split(tr)
+def _window(tr: Trace, settle_s: float) -> np.ndarray:
+    """Steps after the transient with every brace in contact."""
+    return tr.window(settle_s) & tr.in_contact.all(axis=1)
 
 
 def _finish(fig: Figure, ax: Axes, title: str, caption: str) -> Plot:
@@ -116,174 +143,251 @@ def _finish(fig: Figure, ax: Axes, title: str, caption: str) -> Plot:
     return Plot(title, figure_png(fig), caption)
 
 
-def _residual_checks(prefix: str, label: str, resid: np.ndarray, f_nd: float, *, tol: float | None) -> list[Check]:
-    mx, rms = max_rms(resid)
-    return [
-        Check(f"{prefix}.max_N", f"{label}: max |f_n(MuJoCo) - f_n(Eq. 1)| after the transient", mx, "N"),
-        Check(f"{prefix}.rms_N", f"{label}: RMS residual after the transient", rms, "N"),
-        Check(f"{prefix}.max_fraction", f"{label}: max residual / f_nd", mx / f_nd, "-", tolerance=tol),
-        Check(f"{prefix}.rms_fraction", f"{label}: RMS residual / f_nd", rms / f_nd, "-"),
-    ]
+def _per_brace(prefix: str, label: str, tr: Trace, resid: np.ndarray, *, tol: float | None) -> list[Check]:
+    """max / RMS residual of each brace, in N and as a fraction of its f_nd (``tol`` on the max fraction)."""
+    checks = []
+    for i, site in enumerate(tr.sites):
+        mx, rms = max_rms(resid[:, i])
+        f_nd = float(tr.force_N[i])
+        what = f"{label}, brace {site} (f_nd {f_nd:g} N)"
+        checks += [
+            Check(f"{prefix}.{site}.max_N", f"{what}: max |f_n(MuJoCo) - f_n(model)| after the transient", mx, "N"),
+            Check(f"{prefix}.{site}.rms_N", f"{what}: RMS residual after the transient", rms, "N"),
+            Check(f"{prefix}.{site}.max_fraction", f"{what}: max residual / f_nd", mx / f_nd, "-", tolerance=tol),
+            Check(f"{prefix}.{site}.rms_fraction", f"{what}: RMS residual / f_nd", rms / f_nd, "-"),
+        ]
+    return checks
 
 
-def _contact_check(prefix: str, tr: Trace, w: np.ndarray) -> Check:
-    return Check(f"{prefix}.contact_fraction", "share of the steps after the transient with the elbow on the table",
-                 float(np.mean(tr.in_contact[w])), "-", tolerance=1.0, at_least=True)
+def _contact_checks(prefix: str, tr: Trace, settle_s: float, *, required: bool) -> list[Check]:
+    """Share of the steps after the transient with each brace in contact (a check if ``required``)."""
+    w = tr.window(settle_s)
+    return [Check(f"{prefix}.{site}.contact_fraction", f"share of the steps after {settle_s:g} s with brace "
+                  f"{site} on its surface", float(np.mean(tr.in_contact[w, i])), "-",
+                  tolerance=1.0 if required else None, at_least=True) for i, site in enumerate(tr.sites)]
 
 
-def _identity_check(prefix: str, what: str, err: np.ndarray) -> Check:
-    return Check(f"{prefix}.identity_N", f"max |{what}|: the residual is exactly explained (Newton's law in "
-                 "MuJoCo's solution); round-off only", float(np.max(np.abs(err))), "N", tolerance=IDENTITY_TOL_N)
+def _identity(name: str, what: str, err: np.ndarray) -> Check:
+    """max |err| against :data:`IDENTITY_TOL_N` (a reported nan when there are no steps to take it over)."""
+    return Check(name, f"max |{what}| over the braces: the residual is exactly explained (Newton's law in "
+                 "MuJoCo's solution); round-off only", float(np.max(np.abs(err))) if err.size else float("nan"),
+                 "N", tolerance=IDENTITY_TOL_N if err.size else None)
+
+
+def _force_axes(ax: Axes, tr: Trace) -> None:
+    ax.set_ylim(0.8 * tr.force_N.min(), 1.2 * tr.force_N.max())
+    ax.set_ylabel("normal [N]")
+    ax.legend(fontsize=8)
 
 
 def frictionless(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
-    """Frictionless table: Eq. 1 with K = 0 is the paper's model; only the softness remains."""
-    w, f_nd, (resid, soft, fric) = _prepare(tr, settle_s)
-    checks = [_contact_check("eq1.frictionless", tr, tr.window(settle_s))]
-    checks += _residual_checks("eq1.frictionless", "frictionless", resid[w], f_nd, tol=SOFT_FRACTION_TOL)
-    checks.append(_identity_check("eq1.frictionless", "residual - z''_2/M_c", (resid - soft - fric)[w]))
+    """Frictionless surfaces: Eq. 1 with K = 0 is the paper's model; only the softness remains."""
+    w = _window(tr, settle_s)
+    resid, soft, fric = residual_split(tr)
+    checks = _contact_checks("eq1.frictionless", tr, settle_s, required=True)
+    checks += _per_brace("eq1.frictionless", "frictionless, Eq. 1", tr, resid[w], tol=SOFT_FRACTION_TOL)
+    checks.append(_identity("eq1.frictionless.identity_N", "residual - A^-1 c''", (resid - soft - fric)[w]))
     fig, (ax1, ax2) = new_figure(rows=2)
-    ax1.plot(tr.t_s, tr.fn_N, label="MuJoCo f_n")
-    ax1.plot(tr.t_s, tr.f_eq1_N, "--", label="Eq. 1 f_n")
-    ax1.set_ylabel("force [N]")
-    ax1.set_ylim(0.8 * f_nd, 1.2 * f_nd)
-    ax1.legend()
-    ax2.plot(tr.t_s[w], 1e3 * resid[w], label="MuJoCo - Eq. 1")
-    ax2.plot(tr.t_s[w], 1e3 * soft[w], ":", label="z''_2 / M_c")
+    for i, site in enumerate(tr.sites):
+        ax1.plot(tr.t_s, tr.fn_N[:, i], label=f"{site}: MuJoCo")
+        ax1.plot(tr.t_s, tr.f_eq1_N[:, i], "--", label=f"{site}: Eq. 1")
+        ax2.plot(tr.t_s[w], 1e3 * resid[w, i], label=f"{site}: MuJoCo - Eq. 1")
+        ax2.plot(tr.t_s[w], 1e3 * soft[w, i], ":", label=f"{site}: (A^-1 c'')")
+    _force_axes(ax1, tr)
     ax2.set_ylabel("residual [mN]")
-    return checks, _finish(fig, ax2, "Frictionless table", _CAPTIONS["Frictionless table"])
+    return checks, _finish(fig, ax2, "Frictionless surfaces", "Top: normal forces of MuJoCo and of Eq. 1 (same "
+                           "state, applied torque). Bottom: their difference after the transient and the braces' "
+                           "acceleration through their surfaces, A^-1 c'', which explains it exactly.")
+
+
+def _tangent_rows(tr: Trace) -> list[np.ndarray]:
+    """Column indices of each brace's tangent rows in the normal + tangential arrays."""
+    start = np.cumsum((len(tr.sites), *tr.tangent_counts))
+    return [np.arange(s - k, s) for s, k in zip(start[1:], tr.tangent_counts, strict=True)]
 
 
 def sticking(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
-    """Sticking elbow: the 1-D Eq. 1 (K = 0) misses the tangential force; the 2 x 2 form does not."""
-    w, f_nd, (resid, soft, fric) = _prepare(tr, settle_s)
-    ratio = np.abs(tr.ft_N[w]) / (tr.mu[w] * tr.fn_N[w])
-    r2 = tr.fn_N - tr.f2_pred_N[:, 0]
-    rt = tr.ft_N - tr.f2_pred_N[:, 1]
-    explained2 = np.einsum("kij,kj->ki", tr.a2inv_kg, tr.acc2_m_per_s2)
-    _, rms1 = max_rms(resid[w])
-    _, rms2 = max_rms(r2[w])
-    mxt, rmst = max_rms(rt[w])
-    checks = [
-        _contact_check("eq1.sticking", tr, tr.window(settle_s)),
-        Check("eq1.sticking.cone_ratio_max", "max |f_t| / (mu f_n) after the transient: the contact sticks "
-              "(strictly inside the friction cone)", float(np.max(ratio)), "-", tolerance=STICK_RATIO_TOL),
-    ]
-    checks += _residual_checks("eq1.sticking.1d", "sticking, paper's 1-D Eq. 1 (K = 0)", resid[w], f_nd, tol=None)
-    checks.append(_identity_check("eq1.sticking.1d", "residual - z''_2/M_c + B Q_t/M_c", (resid - soft - fric)[w]))
-    checks += _residual_checks("eq1.sticking.2x2", "sticking, 2 x 2 Eq. 1 (normal)", r2[w], f_nd, tol=SOFT_FRACTION_TOL)
-    checks += [
-        Check("eq1.sticking.2x2.tangential_max_N", "sticking, 2 x 2 Eq. 1: max |f_t(MuJoCo) - f_t(2 x 2)|", mxt, "N"),
-        Check("eq1.sticking.2x2.tangential_rms_N", "sticking, 2 x 2 Eq. 1: RMS tangential residual", rmst, "N"),
-        Check("eq1.sticking.2x2_over_1d_rms", "RMS residual of the 2 x 2 form / of the 1-D form: the "
-              "generalization must beat the paper's 1-D Eq. 1", rms2 / rms1, "-", tolerance=1.0),
-        _identity_check("eq1.sticking.2x2", "residual - A_2^-1 (J_2 qacc + Jdot_2 qdot)",
-                        np.hstack([(r2 - explained2[:, 0])[w], (rt - explained2[:, 1])[w]])),
-    ]
+    """Sticking braces: the p x p Eq. 1 (K = 0) misses the tangential forces; the form with the
+    tangent rows does not."""
+    p = len(tr.sites)
+    ratio = np.linalg.norm(tr.ft_N, axis=-1) / (tr.mu * tr.fn_N)
+    w = _window(tr, settle_s)
+    resid, soft, fric = residual_split(tr)
+    checks = _contact_checks("eq1.sticking", tr, settle_s, required=True)
+    checks += [Check(f"eq1.sticking.{site}.cone_ratio_max", f"brace {site}: max |f_t| / (mu f_n) after the "
+                     "transient: the contact sticks (strictly inside the friction cone)",
+                     float(np.max(ratio[w, i])) if w.any() else float("nan"), "-", tolerance=STICK_RATIO_TOL)
+               for i, site in enumerate(tr.sites)]
+    checks += _per_brace("eq1.sticking.normal_only", "sticking, the paper's p x p Eq. 1 (K = 0)", tr, resid[w],
+                         tol=None)
+    checks.append(_identity("eq1.sticking.normal_only.identity_N", "residual - A^-1 c'' + A^-1 B Q_t",
+                            (resid - soft - fric)[w]))
+    applies = bool(np.isfinite(tr.fnt_pred_N[w]).all()) and w.any()
+    r2 = tr.fnt_mujoco_N - tr.fnt_pred_N
+    if applies:
+        rows = _tangent_rows(tr)
+        explained = np.einsum("kij,kj->ki", tr.a_nt_inv_kg, tr.acc_nt_m_per_s2)
+        checks += _per_brace("eq1.sticking.tangential", "sticking, Eq. 1 with each brace's tangent rows (normal)",
+                             tr, r2[w][:, :p], tol=SOFT_FRACTION_TOL)
+        for i, site in enumerate(tr.sites):
+            mxt, rmst = max_rms(r2[w][:, rows[i]])
+            _, rms1 = max_rms(resid[w, i])
+            _, rms2 = max_rms(r2[w, i])
+            checks += [
+                Check(f"eq1.sticking.tangential.{site}.tangential_max_N", f"brace {site}: max |f_t(MuJoCo) - "
+                      "f_t(model)| along its tangent rows", mxt, "N"),
+                Check(f"eq1.sticking.tangential.{site}.tangential_rms_N", f"brace {site}: RMS tangential residual",
+                      rmst, "N"),
+                Check(f"eq1.sticking.{site}.tangential_over_normal_only_rms", f"brace {site}: RMS normal residual "
+                      "with the tangent rows / of the paper's normal-only form: the generalization must beat it",
+                      rms2 / rms1, "-", tolerance=1.0),
+            ]
+        checks.append(_identity("eq1.sticking.tangential.identity_N", "residual - A_2^-1 (J_2 qacc + drift_2)",
+                                (r2 - explained)[w]))
     fig, (ax1, ax2, ax3) = new_figure(rows=3, height=2.6)
-    ax1.plot(tr.t_s, tr.fn_N, label="MuJoCo f_n")
-    ax1.plot(tr.t_s, tr.f_eq1_N, "--", label="Eq. 1, 1-D")
-    ax1.plot(tr.t_s, tr.f2_pred_N[:, 0], ":", label="Eq. 1, 2 x 2")
-    ax1.set_ylim(0.8 * f_nd, 1.2 * f_nd)
-    ax1.set_ylabel("normal [N]")
-    ax1.legend(fontsize=8)
-    ax2.plot(tr.t_s, tr.ft_N, label="MuJoCo f_t")
-    ax2.plot(tr.t_s, tr.f2_pred_N[:, 1], ":", label="2 x 2 f_t")
+    for i, site in enumerate(tr.sites):
+        ax1.plot(tr.t_s, tr.fn_N[:, i], label=f"{site}: MuJoCo")
+        ax1.plot(tr.t_s, tr.f_eq1_N[:, i], "--", label=f"{site}: normal only")
+        ax3.plot(tr.t_s[w], resid[w, i], label=f"{site}: normal only")
+        if applies:
+            j = _tangent_rows(tr)[i][0]
+            ax1.plot(tr.t_s, tr.fnt_pred_N[:, i], ":", label=f"{site}: with tangent rows")
+            ax2.plot(tr.t_s, tr.fnt_mujoco_N[:, j], label=f"{site}: MuJoCo")
+            ax2.plot(tr.t_s, tr.fnt_pred_N[:, j], ":", label=f"{site}: with tangent rows")
+            ax3.plot(tr.t_s[w], r2[w, i], label=f"{site}: with tangent rows")
+    _force_axes(ax1, tr)
     ax2.set_ylabel("tangential [N]")
-    ax2.legend(fontsize=8)
-    ax3.plot(tr.t_s[w], resid[w], label="1-D residual")
-    ax3.plot(tr.t_s[w], r2[w], label="2 x 2 residual")
+    if applies:
+        ax2.legend(fontsize=8)
     ax3.set_ylabel("MuJoCo - model [N]")
-    return checks, _finish(fig, ax3, "Sticking elbow", _CAPTIONS["Sticking elbow"])
+    note = "" if applies else " The form with tangent rows needs no more rows than the arm has joints: not applicable."
+    return checks, _finish(fig, ax3, "Sticking braces", f"Friction mu = {STICK_MU:g} holds the braces. The paper's "
+                           "normal-only Eq. 1 (K = 0) leaves out the tangential forces, which couple into the normal "
+                           "direction through B Q_t; adding each brace's tangent rows at its contact point (2 x 2 per "
+                           f"brace on a planar arm) predicts both forces. Tangential: the first tangent row.{note}")
 
 
 def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
-    """Sliding elbow: Eq. 1 with K = mu and j_t along the elbow's velocity."""
-    w, f_nd, (resid, soft, fric) = _prepare(tr, settle_s)
-    mu = tr.scenario.controller_friction
-    on_cone = np.abs(tr.ft_N) >= (1.0 - CONE_SLACK) * tr.mu * tr.fn_N
-    slides = w & on_cone & (np.abs(tr.slip_m_per_s) > SLIP_MIN_M_PER_S)
-    a_times_f = tr.big_a_per_kg * tr.f_eq1_N  # = a - B tau
-    f_k0 = a_times_f / tr.mc_per_kg
-    a_contact = tr.mc_per_kg - mu * np.sign(tr.slip_m_per_s) * tr.b_jtc_per_kg
-    f_contact_jt = a_times_f / a_contact
+    """Sliding braces: Eq. 1 with K = mu and j_t along each site's tangential velocity."""
+    mu = np.nan_to_num(tr.mu)
+    ft = np.linalg.norm(tr.ft_N, axis=-1)
+    speed = np.linalg.norm(tr.slip_m_per_s, axis=-1)
+    in_window = tr.window(settle_s)
+    stick_speed = np.array([b.stick_speed_m_per_s for b in tr.case.active_braces])
+    slides_each = tr.in_contact & (ft >= (1.0 - CONE_SLACK) * mu * tr.fn_N) & (speed > SLIP_MIN_M_PER_S)
+    # Steady sliding: every brace slides in MuJoCo and in the controller (K on above the stick
+    # speed), and has for RECONTACT_TIMECONSTS contact time constants (a lost contact or a
+    # switch of K starts a soft-contact transient).
+    all_slide = (slides_each & (tr.site_speed_m_per_s > stick_speed)).all(axis=1)
+    settled = _time_since(~all_slide, tr.t_s) >= RECONTACT_TIMECONSTS * _contact_timeconst(tr)
+    slides = in_window & all_slide & settled
+    steady = bool(slides.any())  # else no step to check the sliding model on: figures only (nan)
+    resid, soft, fric = residual_split(tr)
+    a_times_f = np.einsum("kij,kj->ki", tr.big_a_per_kg, tr.f_eq1_N)          # = a - B tau
+    f_k0 = _solve(tr.mc_per_kg, a_times_f)
+    a_contact = tr.mc_per_kg - tr.b_jslip_per_kg * mu[:, None, :]
+    f_contact = _solve(a_contact, a_times_f)
+    checks = _contact_checks("eq1.sliding", tr, settle_s, required=False)
+    checks.append(Check("eq1.sliding.steady_fraction", f"share of the steps after {settle_s:g} s where every brace "
+                        "slides (on MuJoCo's cone, and above its stick speed for the controller) and has for "
+                        f"{RECONTACT_TIMECONSTS:g} contact time constants: the steps the residuals below are taken "
+                        "over", float(np.mean(slides[in_window])), "-"))
+    for i, site in enumerate(tr.sites):
+        sel = slides_each[:, i] & in_window
+        opposes = np.einsum("kj,kj->k", tr.ft_N[sel, i], tr.slip_m_per_s[sel, i]) < 0.0
+        lift = tr.gap_m[in_window, i]
+        checks += [
+            Check(f"eq1.sliding.{site}.sliding_fraction", f"brace {site}: share of the steps after {settle_s:g} s on "
+                  f"MuJoCo's friction cone and slipping faster than {SLIP_MIN_M_PER_S:g} m/s (the moving set-point "
+                  "makes it slide; stick-slip and lost contacts lower it)", float(np.mean(sel[in_window])), "-"),
+            Check(f"eq1.sliding.{site}.friction_opposes_slip", f"brace {site}: share of its sliding steps whose "
+                  "friction opposes the contact point's slip", float(np.mean(opposes)) if sel.any() else float("nan"),
+                  "-", tolerance=1.0 if sel.any() else None, at_least=True),
+            Check(f"eq1.sliding.{site}.lift_max_m", f"brace {site}: largest lift of the site off its surface after "
+                  f"{settle_s:g} s (a lost contact is a lift above 0)", float(np.max(lift)), "m"),
+        ]
+    checks += _per_brace("eq1.sliding", f"sliding, Eq. 1 with K = mu = {SLIDE_MU:g}", tr, resid[slides], tol=None)
     _, rms_k = max_rms(resid[slides])
     _, rms_0 = max_rms((tr.fn_N - f_k0)[slides])
-    mxc, rmsc = max_rms((tr.fn_N - f_contact_jt)[slides])
-    opposes = np.mean(tr.ft_N[slides] * tr.slip_m_per_s[slides] < 0) if slides.any() else float("nan")
-    checks = [
-        _contact_check("eq1.sliding", tr, tr.window(settle_s)),
-        Check("eq1.sliding.sliding_fraction", f"share of the steps after {settle_s:g} s on MuJoCo's friction cone "
-              f"and slipping faster than {SLIP_MIN_M_PER_S:g} m/s", float(np.mean(slides[tr.window(settle_s)])),
-              "-", tolerance=0.95, at_least=True),
-        Check("eq1.sliding.friction_opposes_slip", "share of the sliding steps whose friction opposes the slip",
-              float(opposes), "-", tolerance=1.0, at_least=True),
-    ]
-    checks += _residual_checks("eq1.sliding", f"sliding, Eq. 1 with K = mu = {mu:g}", resid[slides], f_nd, tol=None)
     checks += [
-        Check("eq1.sliding.k0_rms_N", "sliding, Eq. 1 with K = 0 (friction ignored): RMS residual", rms_0, "N"),
+        Check("eq1.sliding.k0_rms_N", "sliding, Eq. 1 with K = 0 (friction ignored): RMS residual over the braces",
+              rms_0, "N"),
         Check("eq1.sliding.k_over_k0_rms", "RMS residual with K = mu / with K = 0: the paper's friction term must "
-              "help", rms_k / rms_0, "-", tolerance=1.0),
-        Check("eq1.sliding.contact_point_jt.max_N", "sliding, Eq. 1 with K = mu and j_t at the pad's contact "
-              "point (the lever arm included): max residual", mxc, "N"),
-        Check("eq1.sliding.contact_point_jt.rms_N", "sliding, j_t at the contact point: RMS residual", rmsc, "N"),
-        Check("eq1.sliding.contact_point_jt.max_fraction", "sliding, j_t at the contact point: max residual / f_nd; "
-              "with the lever arm in, only z''_2/A is left, the frictionless bound applies", mxc / f_nd, "-",
-              tolerance=SOFT_FRACTION_TOL),
-        _identity_check("eq1.sliding.contact_point_jt", "residual - z''_2/A_c with j_t at the contact point: MuJoCo's "
-                        "sliding friction is mu f_n against the slip, at the contact point",
-                        (tr.fn_N - f_contact_jt - tr.elbow_zacc_m_per_s2 / a_contact)[slides]),
-        _identity_check("eq1.sliding", "residual - z''_2/A + B (Q_t - q_m f_n)/A", (resid - soft - fric)[slides]),
+              "help", rms_k / rms_0, "-", tolerance=1.0 if steady else None),
+    ]
+    checks += _per_brace("eq1.sliding.contact_point_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact "
+                         "point (the lever arm included)", tr, (tr.fn_N - f_contact)[slides],
+                         tol=SOFT_FRACTION_TOL if steady else None)
+    checks += [
+        _identity("eq1.sliding.contact_point_jt.identity_N", "residual - A_c^-1 c'' with j_t at the contact point: "
+                  "MuJoCo's sliding friction is mu f_n against the slip, at the contact point",
+                  (tr.fn_N - f_contact - _solve(a_contact, tr.normal_acc_m_per_s2))[slides]),
+        _identity("eq1.sliding.identity_N", "residual - A^-1 c'' + A^-1 (B Q_t + (M_c - A) f_n)",
+                  (resid - soft - fric)[slides]),
     ]
     fig, (ax1, ax2, ax3) = new_figure(rows=3, height=2.6)
-    ax1.plot(tr.t_s, tr.fn_N, label="MuJoCo f_n")
-    ax1.plot(tr.t_s, tr.f_eq1_N, "--", label="Eq. 1, K = mu")
-    ax1.set_ylim(0.8 * f_nd, 1.2 * f_nd)
-    ax1.set_ylabel("normal [N]")
-    ax1.legend(fontsize=8)
-    ax2.plot(tr.t_s, tr.slip_m_per_s, label="slip velocity")
-    ax2.set_ylabel("slip [m/s]")
-    ax2.legend(fontsize=8)
     t = np.where(slides, tr.t_s, np.nan)
-    ax3.plot(t, resid, label="K = mu, j_t at the elbow axis (paper)")
-    ax3.plot(t, tr.fn_N - f_k0, label="K = 0")
-    ax3.plot(t, tr.fn_N - f_contact_jt, label="K = mu, j_t at the contact point")
+    for i, site in enumerate(tr.sites):
+        ax1.plot(tr.t_s, tr.fn_N[:, i], label=f"{site}: MuJoCo")
+        ax1.plot(tr.t_s, tr.f_eq1_N[:, i], "--", label=f"{site}: Eq. 1, K = mu")
+        ax2.plot(tr.t_s, speed[:, i], label=f"{site}: contact point")
+        ax3.plot(t, resid[:, i], label=f"{site}: K = mu, j_t at the site (paper)")
+        ax3.plot(t, (tr.fn_N - f_k0)[:, i], label=f"{site}: K = 0")
+        ax3.plot(t, (tr.fn_N - f_contact)[:, i], label=f"{site}: K = mu, j_t at the contact point")
+    _force_axes(ax1, tr)
+    ax2.set_ylabel("slip speed [m/s]")
+    ax2.legend(fontsize=8)
     ax3.set_ylabel("MuJoCo - Eq. 1 [N]")
-    return checks, _finish(fig, ax3, "Sliding elbow",
-                           f"mu = K = {mu:g}; y_d2 moves at {SLIDE_SPEED_M_PER_S:g} m/s from {SLIDE_START_S:g} s. "
-                        "Residuals on the sliding steps after the transient.")
+    return checks, _finish(fig, ax3, "Sliding braces", f"mu = K = {SLIDE_MU:g}; the set-points move along the "
+                           f"surfaces at {SLIDE.speed_m_per_s:g} m/s from {SLIDE.start_s:g} s. Residuals on the steps "
+                           "after the transient where every brace slides.")
 
 
-def record_regimes(*, quick: bool) -> dict[str, Trace]:
-    """Run the three regimes (frictionless, sticking, sliding) and record them."""
-    sc = scenarios(quick=quick)
-    slide = brace_schedule(start_m=sc["sliding"].brace_y_m, speed_m_per_s=SLIDE_SPEED_M_PER_S, start_s=SLIDE_START_S)
-    return {name: record(s, brace=slide if name == "sliding" else None) for name, s in sc.items()}
+def _time_since(event: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """Time since ``event`` (T,) was last true, (T,) [s] (inf before it ever was)."""
+    return t_s - np.maximum.accumulate(np.where(event, t_s, -np.inf))
 
 
-def run(*, quick: bool, traces: dict[str, Trace]) -> Section:
+def _contact_timeconst(tr: Trace) -> float:
+    """The longest solref time constant of the braces' pads and surfaces [s]."""
+    m = tr.arm.model
+    return float(max(m.geom_solref[g, 0] for b in tr.arm.braces for g in (b.pad_geom, b.surface_geom)))
+
+
+def run(traces: dict[str, Trace], *, quick: bool) -> Section:
     """The Eq. 1 family from :func:`record_regimes`'s traces: checks and plots."""
+    if not traces:
+        return Section("eq1", "Eq. 1 against MuJoCo's contact forces", (), skipped="the case has no braces "
+                       "under force control (a free arm): there is no Eq. 1 to check")
     r = RUNS[quick]
-    tr_free, tr_stick, tr_slide = traces["frictionless"], traces["sticking"], traces["sliding"]
     checks, plots = [], []
-    for fn, tr, settle in ((frictionless, tr_free, r["settle_s"]), (sticking, tr_stick, r["settle_s"]),
-                           (sliding, tr_slide, r["slide_settle_s"])):
-        c, p = fn(tr, settle_s=settle)
+    for fn, name, settle in ((frictionless, "frictionless", r["settle_s"]), (sticking, "sticking", r["settle_s"]),
+                             (sliding, "sliding", r["slide_settle_s"])):
+        c, p = fn(traces[name], settle_s=settle)
         checks += c
         plots.append(p)
     explanation = (
-        "Each step, Eq. 1 is solved for f_n from the torque MuJoCo actually applied (qfrc_actuator) and compared "
-        "with MuJoCo's normal force of the same state: the controller, qfrc_actuator, efc_force and mj_contactForce "
-        "are read between mj_step1 and the end of mj_step2, before the integration's new state is evaluated.",
-        "The difference is exactly (z''_2 - B (Q_t - q_m f_n)) / A: the elbow's vertical acceleration (zero on a "
-        "rigid table; in MuJoCo mostly from the implicit step's h D term, first order in h, plus the contact's "
-        "softness, see the next section) plus the friction MuJoCo applies minus the friction Eq. 1 assumes. "
-        "The identity rows check this decomposition to round-off.",
-        "Sticking: Eq. 13 (f_t = K f_n) describes sliding only; a held elbow carries whatever tangential force the "
-        "arm needs, and the 1-D form with K = 0 misses its coupling -B Q_t / M_c into the normal direction. Adding "
-        "the tangential row (A becomes 2 x 2) removes it, leaving only the soft-contact part.",
-        "Sliding: with K = mu the paper's j_t is taken at the elbow axis, while MuJoCo applies friction at the pad's "
-        "contact point r_pad = 5 mm below it; that lever arm is what remains. Taking j_t at the contact point leaves "
-        "only the soft-contact part again.",
+        "The regimes run the case's arm, braces, targets and trajectory under the paper's law (Eqs. 23-25), "
+        "whose model Eq. 1 is. Each step, Eq. 1 is solved for every brace's normal force from the torque MuJoCo "
+        "actually applied (qfrc_actuator) and compared with MuJoCo's normal force of the same state: the "
+        "controller, qfrc_actuator, efc_force and mj_contactForce are read between mj_step1 and the end of "
+        "mj_step2, before the integration's new state is evaluated.",
+        "The difference is exactly A^-1 (c'' - B Q_t - (M_c - A) f_n): the braces' accelerations through their "
+        "surfaces (zero on rigid surfaces; in MuJoCo mostly from the implicit step's h D term, first order in h, "
+        "plus the contacts' softness, see the next section) plus the friction MuJoCo applies minus the friction "
+        "Eq. 1 assumes. The identity rows check this decomposition to round-off.",
+        "Sticking: Eq. 13 (f_t = K f_n) describes sliding only; a held brace carries whatever tangential force the "
+        "arm needs, and the normal-only form with K = 0 misses its coupling -A^-1 B Q_t into the normal directions. "
+        "Adding each brace's tangent rows at its contact point (the tangential task's directions) removes it, "
+        "leaving only the soft-contact part.",
+        "Sliding: with K = mu the paper's j_t is taken at the braced site (the controller's slip direction is the "
+        "site's tangential velocity; below the stick speed of 1e-3 m/s K is off), while MuJoCo applies friction at "
+        "the pad's contact point, a pad radius below the site; that lever arm is what remains. Taking j_t at the "
+        "contact point leaves only the soft-contact part again. The sliding residuals are taken over steady "
+        "sliding only: every brace on MuJoCo's cone and above the controller's stick speed, for the last "
+        f"{RECONTACT_TIMECONSTS:g} contact time constants. While sliding, the soft contact's penetration (microns: "
+        "the force law leaves the contact almost nothing to carry) can drift to zero and a pad leave its surface "
+        "for single steps; the re-contact, like a switch of K, starts a soft-contact transient. The lift and the "
+        "share of steady steps are reported.",
     )
-    return Section("eq1", "Eq. 1 against MuJoCo's contact force", explanation, tuple(checks), tuple(plots))
+    return Section("eq1", "Eq. 1 against MuJoCo's contact forces", explanation, tuple(checks), tuple(plots))

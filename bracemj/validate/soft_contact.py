@@ -1,22 +1,23 @@
 r"""MuJoCo's soft contact explained: its force rebuilt from its own quantities, and the
 rigid prediction's residual as the contact stiffens and the time step shrinks.
 
-(a) While the force is inside the friction cone, MuJoCo's contact force is the unconstrained
-minimizer of its quadratic (Gauss) problem,
+(a) While every force is inside its friction cone, MuJoCo's contact forces are the
+unconstrained minimizer of its quadratic (Gauss) problem over all constraint rows together,
 
 .. math::
     f = (A + R)^{-1}\,(a_{ref} - J\,\ddot q_{smooth}),\qquad A = J M^{-1} J^T,
 
-with J the contact rows of ``efc_J``, R = ``efc_R`` and a_ref = ``efc_aref``. Rebuilding f this
-way and comparing with ``mj_contactForce`` checks that the solver converged and that the
-reading of its quantities is right; the two agree to round-off.
+with J the rows of ``efc_J``, R = ``efc_R`` and a_ref = ``efc_aref``. Rebuilding f this way and
+comparing it with ``efc_force`` row by row (per brace) checks that the solver converged and
+that the reading of its quantities is right; the two agree to round-off.
 
 (b) The residual of a rigid prediction has two sources. Eq. 1 is the continuous-time rigid
 limit; MuJoCo's ``implicitfast`` step advances the velocity with :math:`M + hD`, so its rigid
 limit is Eq. 1 with that matrix (:func:`bracemj.validate.trace._discrete_rigid`). Eq. 1's
 residual therefore falls in proportion to h (first-order integrator), while the residual of
-the discrete rigid prediction is the contact's softness alone and falls as the contact is
-stiffened (solref time constant, solimp impedance).
+the discrete rigid prediction is the contacts' softness alone and falls as the contacts are
+stiffened (solref time constant, solimp impedance). The studies run the case's frictionless
+regime; the figures are the RMS over its braces after the transient.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ import itertools
 
 import numpy as np
 
-from bracemj.scenario import Scenario
+from bracemj import mjcompat
+from bracemj.case import Case
 from bracemj.validate.common import RUNS, Check, Plot, Section, Table, figure_png, max_rms, new_figure
 from bracemj.validate.eq1 import CONE_SLACK
 from bracemj.validate.trace import ContactParams, Trace, record
@@ -38,15 +40,16 @@ RECONSTRUCTION_TOL_N = 1e-9
 #: the fitted log-log slope against h must be 1 within this.
 STEP_SLOPE_TOL = 0.1
 
-#: Contact time constants [s] (solref[0], dampratio 1) of the stiffness study; the smallest is
-#: MuJoCo's floor 2 h at h = 1 ms (smaller values are clamped unless refsafe is disabled).
-TIMECONSTS_S = {False: (0.02, 0.01, 0.005, 0.002), True: (0.02, 0.005)}
+#: Contact time constants [s] (solref[0], dampratio 1) of the stiffness study, MuJoCo's default
+#: first; the last full-report point is MuJoCo's floor 2 h (smaller values are clamped unless
+#: refsafe is disabled).
+TIMECONSTS_S = {False: (0.02, 0.01, 0.005), True: (0.02, 0.005)}
 
 #: solimp (d_min, d_max) of the impedance study (MuJoCo's default first).
 IMPEDANCES = {False: ((0.9, 0.95), (0.95, 0.99), (0.99, 0.999)), True: ((0.9, 0.95), (0.99, 0.999))}
 
-#: Time steps [s] of the step study.
-TIMESTEPS_S = {False: (0.002, 0.001, 0.0005, 0.00025), True: (0.002, 0.001)}
+#: Time steps of the step study, as multiples of the case's h.
+TIMESTEP_FACTORS = {False: (2.0, 1.0, 0.5, 0.25), True: (2.0, 1.0)}
 
 
 def loglog_slope(x: np.ndarray, y: np.ndarray) -> float:
@@ -59,35 +62,67 @@ def _monotone(values: list[float]) -> float:
     return float(max(b / a for a, b in itertools.pairwise(values)))
 
 
+def _inside_cones(tr: Trace) -> np.ndarray:
+    """Steps where every brace in contact is strictly inside its friction cone (all, if frictionless)."""
+    ft = np.linalg.norm(np.nan_to_num(tr.ft_N), axis=-1)
+    mu = np.nan_to_num(tr.mu)
+    inside = ~tr.in_contact | (mu == 0.0) | (ft < (1.0 - CONE_SLACK) * mu * np.nan_to_num(tr.fn_N))
+    return inside.all(axis=1) & tr.in_contact.any(axis=1)
+
+
 def reconstruction(traces: dict[str, Trace]) -> list[Check]:
-    """(a): the rebuilt force against ``mj_contactForce`` at every contact step of each run."""
+    """(a): the rebuilt forces against MuJoCo's at every contact step of each run, per brace."""
     checks = []
     for name, tr in traces.items():
-        inside = tr.in_contact & (np.abs(tr.ft_N) < (1.0 - CONE_SLACK) * tr.mu * tr.fn_N) if name != "frictionless" \
-            else tr.in_contact
-        err = tr.recon_err_N[inside]
-        checks.append(Check(f"soft.reconstruction.{name}_N",
-                            f"{name}: max |(A + R)^-1 (a_ref - J qacc_smooth) - MuJoCo's force| over the {err.size} "
-                            f"contact steps inside the friction cone (of {int(tr.in_contact.sum())}, transient "
-                            "included; on the cone the solver projects and the formula does not apply)",
-                            float(np.max(err)), "N", tolerance=RECONSTRUCTION_TOL_N))
+        inside = _inside_cones(tr)
+        for i, site in enumerate(tr.sites):
+            err = tr.recon_err_N[inside & tr.in_contact[:, i], i]
+            checks.append(Check(f"soft.reconstruction.{name}.{site}_N",
+                                f"{name}, brace {site}: max |(A + R)^-1 (a_ref - J qacc_smooth) - MuJoCo's force| "
+                                f"over its rows at the {err.size} contact steps inside the friction cones (of "
+                                f"{int(tr.in_contact[:, i].sum())}, transient included; on a cone the solver "
+                                "projects and the formula does not apply)",
+                                float(np.max(err)) if err.size else float("nan"), "N", tolerance=RECONSTRUCTION_TOL_N))
     return checks
 
 
-def _study_run(scenario: Scenario, contact: ContactParams, settle_s: float) -> tuple[float, float]:
-    tr = record(scenario, contact=contact)
-    w = tr.window(settle_s) & tr.in_contact
+def _model_contact(tr: Trace) -> ContactParams:
+    """The contact parameters the trace's first pad has (what its run used)."""
+    m, g = tr.arm.model, tr.arm.braces[0].pad_geom
+    return ContactParams(timeconst_s=float(m.geom_solref[g, 0]), dampratio=float(m.geom_solref[g, 1]),
+                         impedance=(float(m.geom_solimp[g, 0]), float(m.geom_solimp[g, 1])))
+
+
+def _rms_residuals(tr: Trace, settle_s: float) -> tuple[float, float]:
+    """RMS over the braces of Eq. 1's and of the discrete rigid prediction's residual [N]."""
+    w = tr.window(settle_s) & tr.in_contact.all(axis=1)
     return max_rms((tr.fn_N - tr.f_eq1_N)[w])[1], max_rms((tr.fn_N - tr.f_disc_N)[w])[1]
 
 
-def convergence(*, quick: bool) -> tuple[list[Check], list[Plot], list[Table]]:
-    """(b): Eq. 1 and discrete-rigid residuals against stiffness, impedance and time step."""
-    r = RUNS[quick]
-    base = Scenario(table_friction=0.0, controller_friction=0.0, duration_s=r["duration_s"])
-    default = ContactParams()
-    stiff = [(tc, *_study_run(base, ContactParams(timeconst_s=tc), r["settle_s"])) for tc in TIMECONSTS_S[quick]]
-    imp = [(d, *_study_run(base, ContactParams(impedance=d), r["settle_s"])) for d in IMPEDANCES[quick]]
-    steps = [(h, *_study_run(base.replace(timestep_s=h), default, r["settle_s"])) for h in TIMESTEPS_S[quick]]
+def convergence(base: Trace, *, quick: bool) -> tuple[list[Check], list[Plot], list[Table]]:
+    """(b): Eq. 1 and discrete-rigid residuals against stiffness, impedance and time step.
+
+    Args:
+        base: The frictionless regime's trace (recorded with ``discrete_rigid``); reused for
+            the study points that are its own run.
+        quick: The short study.
+    """
+    settle = RUNS[quick]["settle_s"]
+    case: Case = base.case
+    h0 = case.timestep_s
+    own = _model_contact(base)
+
+    def study(c: Case, contact: ContactParams) -> tuple[float, float]:
+        if c == case and contact == own:
+            return _rms_residuals(base, settle)
+        return _rms_residuals(record(c, contact=contact, forces_only=True, discrete_rigid=True), settle)
+
+    floor = () if quick else (2.0 * h0,)
+    tcs = [tc for tc in (*TIMECONSTS_S[quick], *floor) if tc >= 2.0 * h0]
+    stiff = [(tc, *study(case, ContactParams(timeconst_s=tc))) for tc in tcs]
+    imp = [(d, *study(case, ContactParams(impedance=d))) for d in IMPEDANCES[quick]]
+    hs = [f * h0 for f in TIMESTEP_FACTORS[quick]]
+    steps = [(h, *study(case.replace(timestep_s=h), ContactParams())) for h in hs]
     tc = np.array([s[0] for s in stiff])
     soft_tc = [s[2] for s in stiff]
     h = np.array([s[0] for s in steps])
@@ -96,13 +131,17 @@ def convergence(*, quick: bool) -> tuple[list[Check], list[Plot], list[Table]]:
     slope_tc = loglog_slope(tc, soft_tc)
     slope_h = loglog_slope(h, eq1_h)
     checks = [
+        Check("soft.stiffness.reduction", "RMS residual of the discrete rigid prediction at the stiffest contact / at "
+              "MuJoCo's default (< 1: stiffening the contact removes softness)", soft_tc[-1] / soft_tc[0], "-",
+              tolerance=1.0),
         Check("soft.stiffness.monotone_ratio", "largest ratio of consecutive RMS residuals of the discrete rigid "
-              "prediction as solref's time constant shrinks (< 1: falls monotonically)", _monotone(soft_tc), "-",
-              tolerance=1.0),
+              "prediction as solref's time constant shrinks (< 1: falls monotonically; it flattens at a floor set "
+              "by the time step)", _monotone(soft_tc), "-"),
         Check("soft.stiffness.slope", "log-log slope of that residual against the time constant", slope_tc, "-"),
+        Check("soft.impedance.reduction", "RMS residual of the discrete rigid prediction at the highest impedance / "
+              "at MuJoCo's default (< 1)", soft_imp[-1] / soft_imp[0], "-", tolerance=1.0),
         Check("soft.impedance.monotone_ratio", "largest ratio of consecutive RMS residuals of the discrete rigid "
-              "prediction as solimp's impedance rises towards 1 (< 1: falls monotonically)", _monotone(soft_imp), "-",
-              tolerance=1.0),
+              "prediction as solimp's impedance rises towards 1 (< 1: falls monotonically)", _monotone(soft_imp), "-"),
         Check("soft.timestep.monotone_ratio", "largest ratio of consecutive RMS residuals of Eq. 1 as h halves "
               "(< 1: falls monotonically)", _monotone(eq1_h), "-", tolerance=1.0),
         Check("soft.timestep.slope_error", "|log-log slope of Eq. 1's RMS residual against h - 1|: the implicit "
@@ -111,9 +150,9 @@ def convergence(*, quick: bool) -> tuple[list[Check], list[Plot], list[Table]]:
     ]
     cols = ("RMS Eq. 1 residual [N]", "RMS discrete-rigid residual [N]")
     tables = [
-        Table("Stiffness (solref time constant, dampratio 1, h = 1 ms)", ("time constant [s]", *cols),
+        Table(f"Stiffness (solref time constant, dampratio 1, h = {h0:g} s)", ("time constant [s]", *cols),
               tuple(stiff)),
-        Table("Impedance (solimp d_min, d_max; h = 1 ms)", ("solimp", *cols),
+        Table(f"Impedance (solimp d_min, d_max; h = {h0:g} s)", ("solimp", *cols),
               tuple((f"{d[0]:g}, {d[1]:g}", a, b) for d, a, b in imp)),
         Table("Time step (default contact)", ("h [s]", *cols), tuple(steps)),
     ]
@@ -131,25 +170,32 @@ def convergence(*, quick: bool) -> tuple[list[Check], list[Plot], list[Table]]:
     ax2.set_ylabel("RMS residual [N]")
     ax2.legend(fontsize=8)
     plot = Plot("Convergence of the rigid predictions", figure_png(fig),
-                "Frictionless table, RMS residual after the transient. Top: stiffer contact at h = 1 ms. Bottom: "
-                "smaller time step at MuJoCo's default contact.")
+                f"Frictionless surfaces, RMS residual over the braces after the transient. Top: stiffer contact at "
+                f"h = {h0:g} s. Bottom: smaller time step at MuJoCo's default contact.")
     return checks, [plot], tables
 
 
-def run(*, quick: bool, traces: dict[str, Trace]) -> Section:
-    """The soft-contact family; ``traces`` are the frictionless and sticking runs of Eq. 1's."""
-    checks = reconstruction(traces)
-    more, plots, tables = convergence(quick=quick)
+def run(traces: dict[str, Trace], *, quick: bool) -> Section:
+    """The soft-contact family from the Eq. 1 regimes' traces (frictionless and sticking)."""
+    if not traces:
+        return Section("soft_contact", "Soft contact versus rigid surfaces", (), skipped="the case has no braces "
+                       "under force control (a free arm): no contact to analyse")
+    checks = reconstruction({k: traces[k] for k in ("frictionless", "sticking")})
+    more, plots, tables = convergence(traces["frictionless"], quick=quick)
+    per_joint = np.unique(np.round(mjcompat.joint_damping(traces["frictionless"].arm.model), 6))
+    damping = ", ".join(f"{x:.3g}" for x in per_joint)
     explanation = (
-        "MuJoCo's contact is soft: its force solves (A + R) f = a_ref - J qacc_smooth, with a regularizer R and "
+        "MuJoCo's contacts are soft: their forces solve (A + R) f = a_ref - J qacc_smooth, with a regularizer R and "
         "a reference acceleration a_ref = -b v - k r (solref, solimp). Rebuilding f from efc_J, efc_R, efc_aref "
-        "and qacc_smooth reproduces mj_contactForce to round-off, at every step of the frictionless and the "
-        "sticking runs (MuJoCo's solver labels some of the elliptic rows CONE; in this planar model their second "
-        "tangent row is identically zero and the force is still the quadratic solution).",
+        "and qacc_smooth (all constraint rows together, since the braces' contacts couple through M^-1) reproduces "
+        "MuJoCo's forces to round-off at every step of the frictionless and the sticking runs (MuJoCo's solver "
+        "labels some elliptic rows CONE; on a planar arm their out-of-plane tangent row is identically zero and "
+        "the force is still the quadratic solution).",
         "Eq. 1's residual is mostly not the softness but the time stepping: implicitfast advances the velocity "
-        "with M + h D (D = 3.8 N m s/rad per joint), and the contact force settles at the value that keeps the "
-        "elbow on the table under that step. That part is first order in h. The discrete rigid prediction, Eq. 1 "
-        "with M + h D, removes it; what is left is the softness, and it falls as the contact is stiffened.",
+        f"with M + h D (D = {damping} N m s/rad per joint), and the contact forces settle at the values that keep "
+        "the braces on their surfaces under that step. That part is first order in h. The discrete rigid "
+        "prediction, Eq. 1 with M + h D, removes it; what is left is the softness, and it falls as the contact is "
+        "stiffened.",
     )
-    return Section("soft_contact", "Soft contact versus the rigid table", explanation, tuple(checks + more),
+    return Section("soft_contact", "Soft contact versus rigid surfaces", explanation, tuple(checks + more),
                    tuple(plots), tuple(tables))

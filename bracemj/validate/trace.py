@@ -1,17 +1,24 @@
 """One closed-loop run recorded for validation: Eq. 1, MuJoCo's contact solution and the
-energy terms, all at the same state.
+energy terms of every brace, all at the same state.
 
 Timing (which state a number belongs to): :meth:`bracemj.loop.ClosedLoop.step` runs
 ``mj_step1`` (positions, velocities, M, Jacobians of the state x_k), the controller, then
 ``mj_step2`` (actuator force, contact force, qacc of the same x_k, then integration to
 x_{k+1}). After ``step()`` the derived arrays of ``data`` (``qfrc_*``, ``efc_*``, ``contact``,
-``qacc``, ``qacc_smooth``, ``energy``) still describe x_k while ``qpos``/``qvel``/``act``/``time``
-already hold x_{k+1}. The recorder reads the velocity and current of x_k before stepping, and
-everything else right after, so every row of a :class:`Trace` belongs to one state.
+``qacc``, ``qacc_smooth``, ``energy``, the kinematics) still describe x_k while
+``qpos``/``qvel``/``act``/``time`` already hold x_{k+1}. The recorder reads the velocity and
+current of x_k before stepping and everything else right after, so every row of a
+:class:`Trace` belongs to one state.
 
-The table's contact parameters can be changed (stiffer or softer contact) for the convergence
-study; the scenario's own fields are applied first, exactly as :func:`bracemj.model.build_model`
-does.
+Per brace i (site r_i, surface normal n_i, curvature H_i, pad contact point r_ci):
+
+- the constraint row j_ci = n_i^T J_i and its drift n_i^T Jdot_i qdot + rdot_i^T H_i rdot_i
+  (the paper's qdot^T (d^2 C/dq^2) qdot, :mod:`bracemj.surfaces`), so that the brace's
+  normal acceleration through its surface is c''_i = j_ci qacc + drift_i (0 on a rigid surface);
+- MuJoCo's contact force (``mj_contactForce``) and the Jacobian of the contact point, where
+  MuJoCo applies it (a pad radius from the site, along -n_i).
+
+The contact parameters can be changed (stiffer or softer contact) for the convergence study.
 """
 
 from __future__ import annotations
@@ -23,14 +30,15 @@ import mujoco
 import numpy as np
 
 from bracemj import mjcompat
+from bracemj.case import Case
+from bracemj.controller import Command, PaperController, State
 from bracemj.loop import ClosedLoop
-from bracemj.model import Arm, apply_scenario, compile_arm, load_spec
-from bracemj.scenario import Scenario
+from bracemj.model import Arm, build_model
 
 
 @dataclasses.dataclass(frozen=True)
 class ContactParams:
-    """MuJoCo's soft-contact parameters for the pad-table contact.
+    """MuJoCo's soft-contact parameters of every pad-surface contact.
 
     Attributes:
         timeconst_s: solref[0], the contact's time constant [s] (MuJoCo default 0.02).
@@ -44,87 +52,102 @@ class ContactParams:
     impedance: tuple[float, float] = (0.9, 0.95)
 
 
-def build_validation_arm(scenario: Scenario, *, contact: ContactParams | None = None) -> Arm:
-    """The scenario's arm, optionally with other contact parameters, energy computation on.
+#: solimp's width [m], midpoint and power: MuJoCo's defaults, kept by :class:`ContactParams`.
+_SOLIMP_SHAPE = (0.001, 0.5, 2.0)
+
+
+def build_validation_arm(case: Case, *, contact: ContactParams | None = None) -> Arm:
+    """The case's arm (:func:`bracemj.model.build_model`), optionally with other contact
+    parameters, with MuJoCo's energy computation on.
 
     Args:
-        scenario: What to run.
-        contact: solref/solimp for both the pad and the table geom (MuJoCo mixes the two; equal
-            values make the mix exact); None keeps the MJCF's.
+        case: What to run.
+        contact: solref/solimp for every pad and surface geom (MuJoCo mixes the two geoms'
+            values; equal values make the mix exact); None keeps the model's.
 
     Returns:
-        The compiled :class:`~bracemj.model.Arm`.
+        The compiled :class:`~bracemj.model.Arm` (its own model: the edits stay with it).
     """
-    spec = apply_scenario(load_spec(), scenario)
+    arm = build_model(case)
+    m = arm.model
     if contact is not None:
-        for name in ("elbow_pad", "table"):
-            geom = spec.geom(name)
-            if geom is None:
-                continue
-            geom.solref = [contact.timeconst_s, contact.dampratio]
-            geom.solimp = [contact.impedance[0], contact.impedance[1], 0.001, 0.5, 2.0]
-    arm = compile_arm(spec)
-    mjcompat.enable_energy(arm.model)
+        for b in arm.braces:
+            for g in (b.pad_geom, b.surface_geom):
+                m.geom_solref[g] = (contact.timeconst_s, contact.dampratio)
+                m.geom_solimp[g] = (*contact.impedance, *_SOLIMP_SHAPE)
+    mjcompat.enable_energy(m)
     return arm
 
 
 @dataclasses.dataclass(frozen=True)
 class Trace:
-    """Per-step record of one run (first axis: step k, state x_k at time ``t_s[k]``).
+    """Per-step record of one run (first axis: step k, state x_k at ``t_s[k]``; p braces,
+    m = p + the braces' tangent rows; the contact arrays are nan while a brace has no contact).
 
     Attributes:
-        scenario: The inputs.
+        case: The inputs.
         arm: The model that ran.
-        t_s: Time of the state [s].
-        f_eq1_N: Eq. 1's normal force from the applied torque (``qfrc_actuator``) [N].
-        big_a_per_kg: Eq. 1's A (with the controller's K) [1/kg].
-        in_contact: Whether MuJoCo has the pad-table contact at this state.
-        fn_N: MuJoCo's normal force (``mj_contactForce``) [N].
-        ft_N: MuJoCo's tangential force along world +y [N].
-        mu: Friction coefficient of the contact [-] (0 when frictionless).
-        elbow_zacc_m_per_s2: Actual vertical acceleration of the elbow axis,
-            J_z qacc + Jdot_z qdot [m/s^2] (0 for a rigid table).
-        b_qt_m_per_s2: B Q_t, with Q_t = qfrc_constraint - j_c^T f_n the generalized force of
-            MuJoCo's friction [m/s^2].
-        b_jt_per_kg: B j_t^T of the paper's Eq. 6 (j_t along the elbow velocity) [1/kg].
-        mc_per_kg: M_c = B j_c^T [1/kg].
-        b_jtc_per_kg: B j_y^T with j_y the +y row of the pad's contact point [1/kg].
-        slip_m_per_s: Velocity of the pad's contact point along +y [m/s].
-        f_disc_N: Rigid prediction of MuJoCo's time stepping: Eq. 1 with M replaced by the
-            implicit integrator's M + h D (D: total joint damping) [N].
-        f2_pred_N: 2 x 2 rigid prediction (normal, tangential along +y) [N].
-        acc2_m_per_s2: Actual acceleration of the two constrained directions (normal at the
-            elbow axis, tangential at the pad's contact point) [m/s^2].
-        a2inv_kg: Inverse of the 2 x 2 A [kg].
-        recon_err_N: max |(A + R)^-1 (a_ref - J qacc_smooth) - efc_force| over the contact's
-            rows [N] (nan without contact).
-        qpos_before: Joint angles of x_k [rad].
-        qvel_before, qvel_after: Joint velocity at x_k and x_{k+1} [rad/s].
-        act_before, act_after: Winding current at x_k and x_{k+1} [A].
-        ctrl_V: Voltage held over the step [V].
-        qfrc_actuator, qfrc_passive, qfrc_constraint: Generalized forces at x_k [N m].
-        energy_J: MuJoCo's (potential, kinetic) energy at x_k [J].
+        tangent_counts: Tangent rows of each brace in the normal + tangential form (its
+            tangential task's: 1 on a planar arm, 2 in 3-D).
+        t_s: Time of the state, (T,) [s].
+        f_eq1_N: Eq. 1's normal forces from the applied torque (``qfrc_actuator``), (T, p) [N].
+        big_a_per_kg: Eq. 1's A (with the controller's K and slip directions), (T, p, p) [1/kg].
+        mc_per_kg: M_c = B J_c^T, (T, p, p) [1/kg].
+        in_contact: Whether MuJoCo has brace i's pad-surface contact, (T, p).
+        fn_N: MuJoCo's normal force, (T, p) [N].
+        ft_N: MuJoCo's tangential force on the pad in world axes, (T, p, 3) [N].
+        mu: Friction coefficient of each contact, (T, p) [-] (0 when frictionless).
+        gap_m: C_i(r_i), how far each braced site is off its surface, (T, p) [m] (negative:
+            the pad presses into MuJoCo's soft surface; positive: lifted off).
+        normal_acc_m_per_s2: c''_i = j_ci qacc + drift_i, the brace's actual acceleration
+            through its surface, (T, p) [m/s^2] (0 on a rigid surface).
+        b_qt_m_per_s2: B Q_t, with Q_t = qfrc_constraint - J_c^T f_n the generalized force of
+            MuJoCo's contacts beyond the normal forces (its friction), (T, p) [m/s^2].
+        slip_m_per_s: Tangential velocity of each pad's contact point, (T, p, 3) [m/s].
+        site_speed_m_per_s: Tangential speed of each braced site, the controller's slip measure
+            (its K is on above the brace's stick speed), (T, p) [m/s].
+        b_jslip_per_kg: B J_s^T, with row i of J_s the contact point's Jacobian along its unit
+            slip direction (zero while it does not slip), (T, p, p) [1/kg].
+        f_disc_N: Rigid prediction of MuJoCo's time stepping: Eq. 1 (K = 0) with M replaced
+            by the implicit integrator's M + h D (D: total joint damping), (T, p) [N].
+        fnt_pred_N: Normal + tangential rigid prediction (normal rows at the sites, tangent
+            rows at the contact points, the tangential task's directions), (T, m) [N]; nan
+            unless recorded with ``tangential_rows`` and every brace is in contact.
+        fnt_mujoco_N: MuJoCo's forces along the same rows, (T, m) [N].
+        acc_nt_m_per_s2: Actual acceleration along those rows, (T, m) [m/s^2].
+        a_nt_inv_kg: Inverse of their A, (T, m, m) [kg].
+        recon_err_N: max |(A + R)^-1 (a_ref - J qacc_smooth) - efc_force| over brace i's
+            rows, the whole constraint system solved together, (T, p) [N].
+        qpos_before: Joint positions of x_k, (T, nv) [rad].
+        qvel_before, qvel_after: Joint velocity at x_k and x_{k+1}, (T, nv) [rad/s].
+        act_before, act_after: Winding current at x_k and x_{k+1}, (T, nu) [A].
+        ctrl_V: Voltage held over the step, (T, nu) [V].
+        qfrc_actuator, qfrc_passive, qfrc_constraint: Generalized forces at x_k, (T, nv) [N m].
+        energy_J: MuJoCo's (potential, kinetic) energy at x_k, (T, 2) [J].
     """
 
-    scenario: Scenario
+    case: Case
     arm: Arm
+    tangent_counts: tuple[int, ...]
     t_s: np.ndarray
     f_eq1_N: np.ndarray
     big_a_per_kg: np.ndarray
+    mc_per_kg: np.ndarray
     in_contact: np.ndarray
     fn_N: np.ndarray
     ft_N: np.ndarray
     mu: np.ndarray
-    elbow_zacc_m_per_s2: np.ndarray
+    gap_m: np.ndarray
+    normal_acc_m_per_s2: np.ndarray
     b_qt_m_per_s2: np.ndarray
-    b_jt_per_kg: np.ndarray
-    mc_per_kg: np.ndarray
-    b_jtc_per_kg: np.ndarray
     slip_m_per_s: np.ndarray
+    site_speed_m_per_s: np.ndarray
+    b_jslip_per_kg: np.ndarray
     f_disc_N: np.ndarray
-    f2_pred_N: np.ndarray
-    acc2_m_per_s2: np.ndarray
-    a2inv_kg: np.ndarray
+    fnt_pred_N: np.ndarray
+    fnt_mujoco_N: np.ndarray
+    acc_nt_m_per_s2: np.ndarray
+    a_nt_inv_kg: np.ndarray
     recon_err_N: np.ndarray
     qpos_before: np.ndarray
     qvel_before: np.ndarray
@@ -137,178 +160,325 @@ class Trace:
     qfrc_constraint: np.ndarray
     energy_J: np.ndarray
 
+    @property
+    def sites(self) -> tuple[str, ...]:
+        """The braced sites, in the order of the brace axis."""
+        return tuple(b.site for b in self.case.active_braces)
+
+    @property
+    def force_N(self) -> np.ndarray:
+        """f_nd of each brace, (p,) [N]."""
+        return np.array([b.force_N for b in self.case.active_braces])
+
     def window(self, start_s: float) -> np.ndarray:
         """Boolean mask of the steps at or after ``start_s`` [s] (half a step of slack)."""
-        return self.t_s >= start_s - 0.5 * self.scenario.timestep_s
+        return self.t_s >= start_s - 0.5 * self.case.timestep_s
 
 
-def brace_schedule(*, start_m: float, speed_m_per_s: float, start_s: float) -> Callable[[float], float]:
-    """y_d2(t) = y_0 + v max(0, t - t_0) [m]: a bracing set-point that moves at constant speed."""
+@dataclasses.dataclass(frozen=True)
+class Slide:
+    """Brace set-points that move along their surfaces at constant speed (the sliding regime).
 
-    def at(t_s: float) -> float:
-        return start_m + speed_m_per_s * max(0.0, t_s - start_s)
+    Target i moves from its ``target_m`` along the first tangent of its tangential task at the
+    target (on a planar arm the tangent in the arm's plane), projected back onto the surface:
+    r_ti(t) = project(r_ti(0) + v max(0, t - t_0) t_i).
 
-    return at
+    Attributes:
+        speed_m_per_s: v [m/s].
+        start_s: t_0 [s].
+    """
+
+    speed_m_per_s: float
+    start_s: float
+
+    def schedule(self, loop: ClosedLoop) -> Callable[[float], np.ndarray]:
+        """t [s] -> the (p, 3) targets [m] for ``loop``'s braces and tangential tasks."""
+        braces = loop.case.active_braces
+        start = np.array([b.target_m for b in braces]).reshape(len(braces), 3)
+        directions = [loop.controller.tasks[1 + i].tangents(start[i][None])[0, 0] for i in range(len(braces))]
+
+        def at(t_s: float) -> np.ndarray:
+            shift = self.speed_m_per_s * max(0.0, t_s - self.start_s)
+            return np.stack([b.surface.project(start[i] + shift * directions[i]) for i, b in enumerate(braces)])
+
+        return at
+
+
+class _MovingTargets:
+    """The loop's controller with its tangential tasks' set-points moved by ``schedule``.
+
+    A tangential task's force e = K_p T (r_t - r) - K_d T rdot is linear in its target r_t, so
+    moving the targets by d_i adds l' = sum_i R_i^T K_p,i T_i d_i to l, and the law
+    tau = l + B^+(a - A f_nd - B l) adds its null-space part (I - B^+ B) l' to the torque (the
+    controller still assumes rdot_t = 0, as the paper does). B, a and A do not depend on the
+    targets, so Eq. 1 is unchanged.
+    """
+
+    def __init__(self, controller: PaperController, schedule: Callable[[float], np.ndarray], start: np.ndarray) -> None:
+        self.base = controller
+        self.schedule = schedule
+        self.start = start
+        self.tangential = controller.tasks[1:1 + len(start)]
+
+    def __getattr__(self, name: str):
+        return getattr(self.base, name)
+
+    def __call__(self, state: State, solve_mass) -> Command:
+        cmd = self.base(state, solve_mass)
+        shift = self.schedule(state.time_s) - self.start                          # (p, 3)
+        extra = np.zeros(state.qvel.shape[1])
+        for i, task in enumerate(self.tangential):
+            t = task.tangents(state.site_pos_m[:, task.site_index])[0]           # (k, 3)
+            rows = t @ state.site_jac[0, task.site_index]
+            extra += rows.T @ (task.kp_N_per_m[0] * (t @ shift[i]))
+        b = cmd.B[0]
+        if b.shape[0]:
+            extra -= b.T @ np.linalg.solve(b @ b.T, b @ extra)
+        tau = cmd.torque_Nm + extra
+        return cmd._replace(torque_Nm=tau, voltage_V=self.base.voltage_gain_V_per_Nm * tau)
 
 
 def record(
-    scenario: Scenario,
+    case: Case,
     *,
     contact: ContactParams | None = None,
-    brace: Callable[[float], float] | None = None,
+    slide: Slide | None = None,
+    forces_only: bool = False,
+    reconstruction: bool = False,
+    discrete_rigid: bool = False,
+    tangential_rows: bool = False,
 ) -> Trace:
-    """Run ``scenario`` with :class:`~bracemj.loop.ClosedLoop` and record every step.
+    """Run ``case`` with :class:`~bracemj.loop.ClosedLoop` and record every step.
 
     Args:
-        scenario: What to run (braced).
-        contact: Contact parameters for the convergence study (None: the MJCF's).
-        brace: Optional callable t [s] -> y_d2 [m] (see :func:`brace_schedule`); the
-            controller's set-point is moved before each step. The controller still assumes
-            ydot_d2 = 0, as in the paper.
+        case: What to run.
+        contact: Contact parameters for the convergence study (None: the model's).
+        slide: Move the braces' set-points before each step (None: they stay at the case's).
+        forces_only: Of the brace arrays record only ``f_eq1_N``, ``big_a_per_kg``,
+            ``in_contact``, ``fn_N`` (and the optional parts below); the others stay at their
+            fill values (0 or nan). For runs that need no more (convergence study, energy).
+        reconstruction: Also rebuild MuJoCo's constraint forces (``recon_err_N``).
+        discrete_rigid: Also record the discrete rigid prediction (``f_disc_N``).
+        tangential_rows: Also record the normal + tangential rigid prediction (the sticking
+            regime's; a second mass solve per step). It needs no more rows than dofs.
+
+    The optional parts are nan where not recorded.
 
     Returns:
         The :class:`Trace`.
     """
-    arm = build_validation_arm(scenario, contact=contact)
+    arm = build_validation_arm(case, contact=contact)
     m = arm.model
-    loop = ClosedLoop(arm, scenario)
+    loop = ClosedLoop(arm, case)
+    if slide is not None:
+        start = np.array([b.target_m for b in case.active_braces]).reshape(-1, 3)
+        loop.controller = _MovingTargets(loop.controller, slide.schedule(loop), start)
+    rec = _Buffers(case, arm, loop, forces_only=forces_only, reconstruction=reconstruction,
+                   discrete_rigid=discrete_rigid, tangential_rows=tangential_rows)
     d = loop.data
-    n, nv = scenario.steps, m.nv
-    pad_body = int(m.geom_bodyid[arm.pad_geom])
-    rec = {name: np.zeros(n) for name in (
-        "t_s", "f_eq1_N", "big_a_per_kg", "fn_N", "ft_N", "mu", "elbow_zacc_m_per_s2", "b_qt_m_per_s2",
-        "b_jt_per_kg", "mc_per_kg", "b_jtc_per_kg", "slip_m_per_s", "f_disc_N")}
-    rec["recon_err_N"] = np.full(n, np.nan)
-    rec["in_contact"] = np.zeros(n, bool)
-    rec["f2_pred_N"] = np.full((n, 2), np.nan)
-    rec["acc2_m_per_s2"] = np.full((n, 2), np.nan)
-    rec["a2inv_kg"] = np.full((n, 2, 2), np.nan)
-    for name in ("qpos_before", "qvel_before", "qvel_after", "qfrc_actuator", "qfrc_passive", "qfrc_constraint"):
-        rec[name] = np.zeros((n, nv))
-    for name in ("act_before", "act_after", "ctrl_V"):
-        rec[name] = np.zeros((n, m.nu))
-    rec["energy_J"] = np.zeros((n, 2))
-    jac_e = np.zeros((3, nv))
-    jacdot_e = np.zeros((3, nv))
-    h_damping = scenario.timestep_s * np.diag(mjcompat.joint_damping(m))
-    mass = np.zeros((nv, nv))
-    for k in range(n):
-        t = float(d.time)
-        if brace is not None:
-            loop.params = dataclasses.replace(loop.params, brace_y_m=brace(t))
-        rec["t_s"][k] = t
-        rec["qpos_before"][k] = d.qpos
-        rec["qvel_before"][k] = d.qvel
-        rec["act_before"][k] = d.act
+    for k in range(case.steps):
+        rec.before(k, float(d.time), d)
         loop.step()
-        rec["f_eq1_N"][k] = loop.eq1_normal_force()
-        rec["big_a_per_kg"][k] = loop.command.A
-        rec["qvel_after"][k] = d.qvel
-        rec["act_after"][k] = d.act
-        rec["ctrl_V"][k] = d.ctrl
-        rec["qfrc_actuator"][k] = d.qfrc_actuator
-        rec["qfrc_passive"][k] = d.qfrc_passive
-        rec["qfrc_constraint"][k] = d.qfrc_constraint
-        rec["energy_J"][k] = d.energy
-        _contact_row(m, d, arm, loop, k, rec, jac_e, jacdot_e, pad_body)
-        rec["f_disc_N"][k] = _discrete_rigid(m, d, jac_e[2], jacdot_e[2] @ rec["qvel_before"][k],
-                                             mjcompat.full_mass_matrix(m, d, mass) + h_damping)
-    return Trace(scenario=scenario, arm=arm, **rec)
+        rec.after(k, m, d, loop)
+    return Trace(case=case, arm=arm, tangent_counts=rec.tangent_counts, **rec.arrays)
 
 
-def _contact_row(m, d, arm: Arm, loop: ClosedLoop, k: int, rec: dict, jac_e, jacdot_e, pad_body: int) -> None:
-    """Fill row k of the contact quantities (the state x_k is still in ``d``'s derived arrays)."""
-    qvel = rec["qvel_before"][k]
-    mujoco.mj_jacSite(m, d, jac_e, None, arm.elbow_site)
-    mujoco.mj_jacDot(m, d, jacdot_e, None, d.site_xpos[arm.elbow_site], int(m.site_bodyid[arm.elbow_site]))
-    b = loop.b.copy()
-    rec["mc_per_kg"][k] = mc = float(b @ jac_e[2])
-    rec["elbow_zacc_m_per_s2"][k] = float(jac_e[2] @ d.qacc + jacdot_e[2] @ qvel)
-    vy, vz = float(jac_e[1] @ qvel), float(jac_e[2] @ qvel)
-    speed = np.hypot(vy, vz)
-    rec["b_jt_per_kg"][k] = (vy * float(b @ jac_e[1]) + vz * mc) / speed if speed > 0 else 0.0
-    contact = _pad_contact(d, arm)
-    if contact is None:
-        return
-    rec["in_contact"][k] = True
-    con = d.contact[contact]
-    frame = np.array(con.frame).reshape(3, 3)
-    f_local = mjcompat.contact_force(m, d, contact)[:3]
-    f_world = frame.T @ f_local
-    rec["fn_N"][k] = f_local[0]
-    rec["ft_N"][k] = f_world[1]
-    rec["mu"][k] = float(con.mu) if con.dim > 1 else 0.0
-    q_t = d.qfrc_constraint - jac_e[2] * f_local[0]
-    rec["b_qt_m_per_s2"][k] = float(b @ q_t)
-    jp, _ = mjcompat.point_jacobian(m, d, con.pos, pad_body)
-    rec["slip_m_per_s"][k] = float(jp[1] @ qvel)
-    rec["b_jtc_per_kg"][k] = float(b @ jp[1])
-    _reconstruct(m, d, con, k, rec)
-    if con.dim > 1:
-        _two_by_two(m, d, jac_e, jacdot_e, jp, con.pos, pad_body, qvel, k, rec)
+class _Buffers:
+    """The per-step arrays of :class:`Trace` and the code that fills one row."""
+
+    def __init__(self, case: Case, arm: Arm, loop: ClosedLoop, *, forces_only: bool, reconstruction: bool,
+                 discrete_rigid: bool, tangential_rows: bool) -> None:
+        m = arm.model
+        n, nv, nu = case.steps, m.nv, m.nu
+        self.p = p = len(arm.braces)
+        self.braces = case.active_braces
+        self.ids = arm.braces
+        self.tangent_tasks = loop.controller.tasks[1:1 + p]
+        self.tangent_counts = tuple(t.tangents(np.asarray(b.target_m)[None]).shape[1]
+                                    for t, b in zip(self.tangent_tasks, self.braces, strict=True))
+        rows = p + sum(self.tangent_counts)
+        self.forces_only, self.reconstruction, self.discrete_rigid = forces_only, reconstruction, discrete_rigid
+        self.tangential_rows = tangential_rows and not forces_only and p > 0 and rows <= nv
+        self.h_damping = case.timestep_s * np.diag(mjcompat.joint_damping(m))
+        self.mass = np.zeros((nv, nv))
+        z, nan = np.zeros, (lambda *shape: np.full(shape, np.nan))
+        self.arrays: dict[str, np.ndarray] = {
+            "t_s": z(n), "f_eq1_N": z((n, p)), "big_a_per_kg": z((n, p, p)), "mc_per_kg": z((n, p, p)),
+            "in_contact": z((n, p), bool), "fn_N": nan(n, p), "ft_N": nan(n, p, 3), "mu": nan(n, p),
+            "gap_m": z((n, p)),
+            "normal_acc_m_per_s2": z((n, p)), "b_qt_m_per_s2": z((n, p)), "slip_m_per_s": nan(n, p, 3),
+            "site_speed_m_per_s": z((n, p)),
+            "b_jslip_per_kg": z((n, p, p)), "f_disc_N": nan(n, p), "fnt_pred_N": nan(n, rows),
+            "fnt_mujoco_N": nan(n, rows), "acc_nt_m_per_s2": nan(n, rows), "a_nt_inv_kg": nan(n, rows, rows),
+            "recon_err_N": nan(n, p), "energy_J": z((n, 2)),
+        }
+        for name in ("qpos_before", "qvel_before", "qvel_after", "qfrc_actuator", "qfrc_passive", "qfrc_constraint"):
+            self.arrays[name] = z((n, nv))
+        for name in ("act_before", "act_after", "ctrl_V"):
+            self.arrays[name] = z((n, nu))
+
+    def before(self, k: int, t: float, d: mujoco.MjData) -> None:
+        a = self.arrays
+        a["t_s"][k] = t
+        a["qpos_before"][k] = d.qpos
+        a["qvel_before"][k] = d.qvel
+        a["act_before"][k] = d.act
+
+    def after(self, k: int, m: mujoco.MjModel, d: mujoco.MjData, loop: ClosedLoop) -> None:
+        a = self.arrays
+        a["qvel_after"][k] = d.qvel
+        a["act_after"][k] = d.act
+        a["ctrl_V"][k] = d.ctrl
+        a["qfrc_actuator"][k] = d.qfrc_actuator
+        a["qfrc_passive"][k] = d.qfrc_passive
+        a["qfrc_constraint"][k] = d.qfrc_constraint
+        a["energy_J"][k] = d.energy
+        if self.p:
+            self._braces(k, m, d, loop)
+
+    def _braces(self, k: int, m: mujoco.MjModel, d: mujoco.MjData, loop: ClosedLoop) -> None:
+        a, p = self.arrays, self.p
+        a["f_eq1_N"][k] = loop.eq1_normal_force()
+        a["big_a_per_kg"][k] = loop.command.A[0]
+        contacts = [_contact(d, ids) for ids in self.ids]
+        fn = np.zeros(p)
+        local = np.zeros((p, 3))
+        for i, c in enumerate(contacts):
+            if c is not None:
+                local[i] = mjcompat.contact_force(m, d, c)[:3]
+                fn[i] = local[i, 0]
+                a["in_contact"][k, i] = True
+                a["fn_N"][k, i] = fn[i]
+        if self.forces_only and not self.discrete_rigid:
+            return
+        st = loop.last_state
+        pos, jac = st.site_pos_m[0, 1:], st.site_jac[0, 1:]                       # (p, 3), (p, 3, nv)
+        rdot = jac @ a["qvel_before"][k]
+        nrm = np.stack([b.surface.normal_at(pos[i]) for i, b in enumerate(self.braces)])
+        jc = np.einsum("pi,piv->pv", nrm, jac)
+        drift = np.einsum("pi,pi->p", nrm, st.brace_jdot_qvel[0]) + np.array(
+            [b.surface.curvature_term(pos[i], rdot[i]) for i, b in enumerate(self.braces)])
+        if self.discrete_rigid:
+            a["f_disc_N"][k] = _discrete_rigid(d, jc, drift,
+                                               mjcompat.full_mass_matrix(m, d, self.mass) + self.h_damping)
+        if self.forces_only:
+            return
+        b_mat = loop.command.B[0]
+        a["mc_per_kg"][k] = b_mat @ jc.T
+        a["gap_m"][k] = [b.surface.value(pos[i]) for i, b in enumerate(self.braces)]
+        a["site_speed_m_per_s"][k] = np.linalg.norm(rdot - np.sum(rdot * nrm, axis=1, keepdims=True) * nrm, axis=1)
+        a["normal_acc_m_per_s2"][k] = jc @ d.qacc + drift
+        a["b_qt_m_per_s2"][k] = b_mat @ (d.qfrc_constraint - jc.T @ fn)
+        cp_jac = self._contact_points(k, m, d, contacts, local, nrm, b_mat)
+        if self.reconstruction and any(c is not None for c in contacts):
+            a["recon_err_N"][k] = _reconstruct(m, d, self.ids, contacts)
+        if self.tangential_rows and all(c is not None for c in contacts):
+            self._normal_tangential(k, m, d, jc, drift, pos, cp_jac, [d.contact[c].pos for c in contacts])
+
+    def _contact_points(self, k: int, m: mujoco.MjModel, d: mujoco.MjData, contacts: list[int | None],
+                        local: np.ndarray, nrm: np.ndarray, b_mat: np.ndarray) -> np.ndarray:
+        """Fill row k of the friction, slip and contact-point arrays; return the contact points'
+        Jacobians (p, 3, nv) [m/rad] (zero without contact)."""
+        a = self.arrays
+        qvel = a["qvel_before"][k]
+        cp_jac = np.zeros((self.p, 3, m.nv))
+        for i, c in enumerate(contacts):
+            if c is None:
+                continue
+            con = d.contact[c]
+            frame = np.array(con.frame).reshape(3, 3)
+            # The frame's force acts on geom2 (its normal points from geom1 to geom2).
+            on_pad = 1.0 if con.geom2 == self.ids[i].pad_geom else -1.0
+            a["ft_N"][k, i] = on_pad * (frame[1:].T @ local[i, 1:])
+            a["mu"][k, i] = float(con.mu) if con.dim > 1 else 0.0
+            cp_jac[i] = mjcompat.point_jacobian(m, d, con.pos, self.ids[i].body)[0]
+            v = cp_jac[i] @ qvel
+            slip = v - (v @ nrm[i]) * nrm[i]
+            a["slip_m_per_s"][k, i] = slip
+            speed = float(np.linalg.norm(slip))
+            if speed > 0.0:
+                a["b_jslip_per_kg"][k, :, i] = b_mat @ (slip / speed @ cp_jac[i])
+        return cp_jac
+
+    def _normal_tangential(self, k: int, m: mujoco.MjModel, d: mujoco.MjData, jc: np.ndarray, drift: np.ndarray,
+                           pos: np.ndarray, cp_jac: np.ndarray, cp_pos: list[np.ndarray]) -> None:
+        r"""Eq. 1 generalized to normal and tangential rows (sticking braces).
+
+        .. math::
+            A_2 f_2 = a_2 - B_2 \tau,\quad B_2 = J_2 M^{-1},\quad A_2 = B_2 J_2^T,\quad
+            a_2 = B_2 (h + g + D\dot q) - \text{drift}_2,
+
+        with J_2 the braces' normal rows j_ci and, for each brace, its tangent rows t^T J_cp at
+        the pad's contact point (the tangential task's directions): the normal rows are the
+        paper's C_i = 0, the tangent rows say the contact points do not slip.
+        """
+        a = self.arrays
+        qvel = a["qvel_before"][k]
+        rows, rdrift, meas = [jc], [drift], [a["fn_N"][k]]
+        for i, task in enumerate(self.tangent_tasks):
+            t = task.tangents(pos[i][None])[0]                                         # (k_i, 3)
+            rows.append(t @ cp_jac[i])
+            jdot = mjcompat.point_jacobian_dot(m, d, cp_pos[i], self.ids[i].body)
+            rdrift.append(t @ (jdot @ qvel))
+            meas.append(t @ a["ft_N"][k, i])
+        j2 = np.ascontiguousarray(np.vstack(rows))
+        drift2 = np.concatenate(rdrift)
+        b2 = np.zeros_like(j2)
+        mjcompat.solve_mass(m, d, b2, j2)
+        a2inv = np.linalg.inv(b2 @ j2.T)
+        small_a = b2 @ (d.qfrc_bias - d.qfrc_passive) - drift2
+        a["a_nt_inv_kg"][k] = a2inv
+        a["fnt_pred_N"][k] = a2inv @ (small_a - b2 @ d.qfrc_actuator)
+        a["fnt_mujoco_N"][k] = np.concatenate(meas)
+        a["acc_nt_m_per_s2"][k] = j2 @ d.qacc + drift2
 
 
-def _discrete_rigid(m, d, jac_z: np.ndarray, jdot_qdot: float, mass_implicit: np.ndarray) -> float:
-    r"""Normal force that keeps the elbow on a rigid table under MuJoCo's implicit step.
+def _discrete_rigid(d: mujoco.MjData, jc: np.ndarray, drift: np.ndarray, mass_implicit: np.ndarray) -> np.ndarray:
+    r"""Normal forces that keep the braces on rigid surfaces under MuJoCo's implicit step.
 
     ``implicitfast`` advances the velocity with :math:`\tilde M = M + hD` in place of M (the
-    joint damping treated implicitly), so the rigid limit of the simulated arm is Eq. 1 with
-    :math:`\tilde B = j_c \tilde M^{-1}`:
+    joint damping treated implicitly), so the rigid limit of the simulated arm is Eq. 1 (K = 0)
+    with :math:`\tilde B = J_c \tilde M^{-1}`:
 
     .. math::
-        f = -\frac{\dot j_c \dot q + \tilde B\,(\tau + \text{passive} - \text{bias})}{\tilde B j_c^T}.
+        f = -(\tilde B J_c^T)^{-1}\left(\text{drift} + \tilde B\,(\tau + \text{passive} - \text{bias})\right).
     """
-    b_tilde = np.linalg.solve(mass_implicit, jac_z)
+    b_tilde = np.linalg.solve(mass_implicit, jc.T).T
     smooth = d.qfrc_actuator + d.qfrc_passive - d.qfrc_bias
-    return float(-(jdot_qdot + b_tilde @ smooth) / (b_tilde @ jac_z))
+    return -np.linalg.solve(b_tilde @ jc.T, drift + b_tilde @ smooth)
 
 
-def _pad_contact(d: mujoco.MjData, arm: Arm) -> int | None:
+def _contact(d: mujoco.MjData, ids) -> int | None:
+    """Index of the active contact between a brace's pad and its surface, or None."""
     for i in range(d.ncon):
-        if arm.pad_geom in (d.contact.geom1[i], d.contact.geom2[i]) and d.contact.efc_address[i] >= 0:
+        pair = (d.contact.geom1[i], d.contact.geom2[i])
+        if ids.pad_geom in pair and ids.surface_geom in pair and d.contact.efc_address[i] >= 0:
             return i
     return None
 
 
-def _reconstruct(m, d, con, k: int, rec: dict) -> None:
-    r"""MuJoCo's soft force from its own quantities, for the contact's rows.
+def _reconstruct(m: mujoco.MjModel, d: mujoco.MjData, ids, contacts: list[int | None]) -> np.ndarray:
+    r"""MuJoCo's soft forces rebuilt from its own quantities, the whole constraint system at once.
 
     .. math::
         f = (A + R)^{-1}\,(a_{ref} - J\,\ddot q_{smooth}),\qquad A = J M^{-1} J^T,
 
-    valid while the force is inside the friction cone (the solver's quadratic solution; in
-    this planar model also the rows MuJoCo labels CONE whose second tangent row is zero).
+    valid while every row is in the solver's quadratic regime (inside the friction cone; in a
+    planar arm also the rows MuJoCo labels CONE whose out-of-plane tangent row is zero).
+
+    Returns:
+        Per brace, the largest error over its contact's rows [N] (nan without contact).
     """
-    adr, dim = int(con.efc_address), int(con.dim)
-    jac = mjcompat.constraint_jacobian(m, d)[adr : adr + dim]
+    jac = mjcompat.constraint_jacobian(m, d)
     minv_jt = np.zeros_like(jac)
     mjcompat.solve_mass(m, d, minv_jt, np.ascontiguousarray(jac))
-    big_a = jac @ minv_jt.T + np.diag(d.efc_R[adr : adr + dim])
-    rhs = d.efc_aref[adr : adr + dim] - jac @ d.qacc_smooth
-    f = np.linalg.lstsq(big_a, rhs, rcond=None)[0] if dim > 1 else rhs / big_a[0]
-    rec["recon_err_N"][k] = float(np.max(np.abs(f - d.efc_force[adr : adr + dim])))
-
-
-def _two_by_two(m, d, jac_e, jacdot_e, jp, pos, pad_body: int, qvel, k: int, rec: dict) -> None:
-    r"""Eq. 1 generalized to a normal and a tangential row (a sticking contact).
-
-    .. math::
-        A_2 f_2 = a_2 - B_2 \tau,\quad B_2 = J_2 M^{-1},\quad A_2 = B_2 J_2^T,\quad
-        a_2 = B_2 (h + g + D\dot q) - \dot J_2 \dot q,
-
-    with J_2 = (j_z at the elbow axis; j_y at the pad's contact point). The normal row is the
-    paper's C = z_2; the tangential row says the pad's contact point does not slip.
-    """
-    jdp = mjcompat.point_jacobian_dot(m, d, pos, pad_body)
-    j2 = np.ascontiguousarray(np.vstack([jac_e[2], jp[1]]))
-    jd2q = np.array([jacdot_e[2] @ qvel, jdp[1] @ qvel])
-    b2 = np.zeros_like(j2)
-    mjcompat.solve_mass(m, d, b2, j2)
-    a2 = b2 @ j2.T
-    bias_minus_passive = d.qfrc_bias - d.qfrc_passive
-    small_a = b2 @ bias_minus_passive - jd2q
-    a2inv = np.linalg.inv(a2)
-    rec["a2inv_kg"][k] = a2inv
-    rec["f2_pred_N"][k] = a2inv @ (small_a - b2 @ d.qfrc_actuator)
-    rec["acc2_m_per_s2"][k] = j2 @ d.qacc + jd2q
-
+    nefc = jac.shape[0]
+    big_a = jac @ minv_jt.T + np.diag(d.efc_R[:nefc])
+    f = np.linalg.lstsq(big_a, d.efc_aref[:nefc] - jac @ d.qacc_smooth, rcond=None)[0]
+    err = np.abs(f - d.efc_force[:nefc])
+    out = np.full(len(contacts), np.nan)
+    for i, c in enumerate(contacts):
+        if c is not None:
+            adr, dim = int(d.contact.efc_address[c]), int(d.contact.dim[c])
+            out[i] = float(np.max(err[adr:adr + dim]))
+    return out
