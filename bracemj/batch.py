@@ -46,7 +46,7 @@ from bracemj.errors import CaseError, ModelError
 from bracemj.formulation import brace_site_ids, initial_qpos, make_controller
 from bracemj.model import Arm, build_model
 from bracemj.simulate import CHECK_EVERY_STEPS
-from bracemj.summary import RunningSummary, RunSummary, motor_constants
+from bracemj.summary import RunningSummary, RunSummary, motor_constants, tangential_drift
 
 #: Steps per block of on-the-fly reduction (the block's records, some 4 x block x n x nv
 #: doubles plus the sensors, stay in cache for a few hundred runs); also the granularity of
@@ -214,14 +214,6 @@ _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b over the first axis (components), broadcast over the others."""
     return a[_NEXT] * b[_PREV] - a[_PREV] * b[_NEXT]
-
-
-def tangential_drift(pos_m: np.ndarray, *, target_m: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Distance of brace sites from their targets along the surface, (..., p) [m]: the offset
-    with its component along the target's normal removed (as :func:`bracemj.simulate.simulate`)."""
-    off = pos_m - target_m
-    tang = off - np.sum(off * normal, axis=-1, keepdims=True) * normal
-    return np.linalg.norm(tang, axis=-1)
 
 
 def solve_mass_rows(solve: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray], qld: np.ndarray,

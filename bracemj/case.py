@@ -34,6 +34,10 @@ SETTLE_TIME_S: float = 3.0
 #: while it sticks, see ``docs/validation.md``) [m/s].
 STICK_SPEED_M_PER_S: float = 1e-3
 
+#: Most physics steps one run may take (1e9 steps: 11.6 days of simulated time at h = 1 ms,
+#: hours of wall time); a longer run is refused as a likely typo.
+MAX_STEPS: int = 10**9
+
 #: Radius of the collision pad added at each braced site [m] (the surface geom is offset by it).
 PAD_RADIUS_M: float = 0.005
 
@@ -338,6 +342,9 @@ class Case:
         set_(self, "timestep_s", _number(self.timestep_s, what="timestep_s", low=0, low_open=True))
         if self.timestep_s > self.duration_s:
             raise CaseError(f"timestep_s must be <= duration_s ({self.duration_s:g} s), got {self.timestep_s:g}")
+        if self.duration_s / self.timestep_s > MAX_STEPS:
+            raise CaseError(f"duration_s / timestep_s must be <= {MAX_STEPS:.0e} steps, got "
+                            f"{self.duration_s / self.timestep_s:.3g} ({self.duration_s:g} s at {self.timestep_s:g} s)")
         set_(self, "braces", tuple(self.braces))
         if not isinstance(self.braced, bool):
             raise CaseError(f"braced must be true or false, got {self.braced!r}")

@@ -9,19 +9,24 @@ one line and exits: 2 for bad input (:class:`~bracemj.errors.CaseError`,
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bracemj.case import CONTROLLERS
 from bracemj.errors import BracemjError, SimulationDiverged
 
+if TYPE_CHECKING:
+    from bracemj.summary import RunSummary
+
 #: Subcommand modules, each with ``add_parser(subparsers)``.
 COMMAND_MODULES: tuple[str, ...] = ("bracemj.cli", "bracemj.cli_sweep", "bracemj.cli_render", "bracemj.validate.cli",
-                                     "bracemj.cli_floor")
+                                     "bracemj.cli_floor", "bracemj.cli_plot")
 
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
@@ -40,34 +45,72 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_BAD_INPUT)
 
 
-def add_case_arguments(parser: argparse.ArgumentParser) -> None:
-    """The case options shared by ``simulate``, ``validate``, ``render`` and ``view``: the case
-    and the overrides of its fields (each default: the case's own value)."""
-    g = parser.add_argument_group("case (default: the paper's Sec. 4.1 braced case; see 'bracemj cases')")
-    g.add_argument("--case", default="paper", metavar="NAME_OR_FILE",
-                   help="a shipped case name or a case file (.toml) (default: paper)")
-    g.add_argument("--free", action="store_true", help="no surfaces: the unbraced arm, v = K_v l")
-    g.add_argument("--load", type=float, default=None, metavar="KG", help="hand load M [kg] (>= 0)")
-    g.add_argument("--center", type=float, nargs="+", default=None, metavar="M",
-                   help="trajectory centre: Y Z (keeps the case's x) or X Y Z [m]")
-    g.add_argument("--radius", type=float, default=None, metavar="M", help="trajectory radius [m]")
-    g.add_argument("--period", type=float, default=None, metavar="S", help="trajectory period [s]")
-    g.add_argument("--brace", type=float, default=None, metavar="Y",
-                   help="first brace's target y [m], placed on its surface (paper: y_d2 = y_2(0))")
-    g.add_argument("--hand0", type=float, nargs="+", default=None, metavar="M",
-                   help="initial hand position: Y Z or X Y Z [m] (default: the centre)")
-    g.add_argument("--force", type=float, nargs="+", default=None, metavar="N",
-                   help="desired normal force f_nd [N]: one for every brace, or one per brace")
-    g.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time [s]")
-    g.add_argument("--timestep", type=float, default=None, metavar="S", help="physics step [s]")
-    g.add_argument("--friction", type=float, default=None, metavar="MU",
-                   help="every surface's friction coefficient mu (0 = frictionless)")
-    g.add_argument("--controller-friction", type=float, default=None, metavar="K",
-                   help="the controller's sliding-friction K of Eq. 13 for every brace, 0 <= K < 1")
-    g.add_argument("--reducer-side", choices=("rotor", "joint"), default=None,
-                   help="where the reducer friction d_m acts (see docs/parameters.md)")
-    g.add_argument("--controller", choices=sorted(CONTROLLERS), default=None,
-                   help="the control law (default: the case's, paper = Eqs. 23-25)")
+#: The case options: dest -> (flag, argparse keywords, help group). ``add_case_arguments``
+#: adds all of them or a selection; ``case_from_args`` applies whichever a parser has.
+_CASE_OPTIONS: dict[str, tuple[str, dict, str]] = {
+    "case": ("--case", dict(default="paper", metavar="NAME_OR_FILE",
+                            help="a shipped case name or a case file (.toml) (default: paper)"), "case"),
+    "free": ("--free", dict(action="store_true", help="no surfaces: the unbraced arm, v = K_v l"), "case"),
+    "load": ("--load", dict(type=float, metavar="KG", help="hand load M [kg] (>= 0)"), "case"),
+    "center": ("--center", dict(type=float, nargs="+", metavar="M",
+                                help="trajectory centre: Y Z (keeps the case's x) or X Y Z [m]"), "case"),
+    "radius": ("--radius", dict(type=float, metavar="M", help="trajectory radius [m]"), "case"),
+    "period": ("--period", dict(type=float, metavar="S", help="trajectory period [s]"), "case"),
+    "brace": ("--brace", dict(type=float, metavar="Y",
+                              help="first brace's target y [m], placed on its surface (paper: y_d2 = y_2(0))"), "case"),
+    "hand0": ("--hand0", dict(type=float, nargs="+", metavar="M",
+                              help="initial hand position: Y Z or X Y Z [m] (default: the centre)"), "case"),
+    "force": ("--force", dict(type=float, nargs="+", metavar="N",
+                              help="desired normal force f_nd [N]: one for every brace, or one per brace"), "case"),
+    "duration": ("--duration", dict(type=float, metavar="S", help="simulated time [s]"), "case"),
+    "timestep": ("--timestep", dict(type=float, metavar="S", help="physics step [s]"), "case"),
+    "friction": ("--friction", dict(type=float, metavar="MU",
+                                    help="every surface's friction coefficient mu (0 = frictionless)"), "case"),
+    "controller_friction": ("--controller-friction", dict(
+        type=float, metavar="K", help="the controller's sliding-friction K of Eq. 13 for every brace, 0 <= K < 1"),
+        "case"),
+    "reducer_side": ("--reducer-side", dict(choices=("rotor", "joint"),
+                                            help="where the reducer friction d_m acts (see docs/parameters.md)"),
+                     "case"),
+    "controller": ("--controller", dict(choices=sorted(CONTROLLERS),
+                                        help="the control law (default: the case's, paper = Eqs. 23-25)"), "case"),
+    "kp_hand": ("--kp-hand", dict(type=float, metavar="N_PER_M",
+                                  help="hand task K_p of Eq. 24 [N/m] (trajectory.kp_N_per_m, >= 0)"), "gains"),
+    "kd_hand": ("--kd-hand", dict(type=float, metavar="NS_PER_M",
+                                  help="hand task K_d of Eq. 24 [N s/m] (trajectory.kd_Ns_per_m, >= 0)"), "gains"),
+    "kp_brace": ("--kp-brace", dict(type=float, metavar="N_PER_M",
+                                    help="every brace's tangential K_p [N/m] (brace kp_N_per_m, >= 0)"), "gains"),
+    "kd_brace": ("--kd-brace", dict(type=float, metavar="NS_PER_M",
+                                    help="every brace's tangential K_d [N s/m] (brace kd_Ns_per_m, >= 0)"), "gains"),
+    "posture_kp": ("--posture-kp", dict(type=float, metavar="NM_PER_RAD",
+                                        help="null-space posture stiffness [N m/rad] (posture.kp_Nm_per_rad, >= 0; "
+                                             "0 = off)"), "gains"),
+    "posture_kd": ("--posture-kd", dict(type=float, metavar="NMS_PER_RAD",
+                                        help="null-space posture damping [N m s/rad] (posture.kd_Nms_per_rad, >= 0)"),
+                   "gains"),
+}
+_GROUP_TITLES = {"case": "case (default: the paper's Sec. 4.1 braced case; see 'bracemj cases')",
+                 "gains": "gains (default: the case's)"}
+
+
+def add_case_arguments(parser: argparse.ArgumentParser, *, only: Collection[str] | None = None) -> None:
+    """The case options shared by the commands: the case and the overrides of its fields
+    (each default: the case's own value).
+
+    Args:
+        parser: Where to add them.
+        only: The option dests to add (default: all); a command that varies some fields itself
+            (the sweep's grid) adds the others only.
+    """
+    unknown = sorted(set(only or ()) - set(_CASE_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown case options {unknown}; valid: {sorted(_CASE_OPTIONS)}")
+    groups: dict[str, argparse._ArgumentGroup] = {}
+    for dest, (flag, kwargs, group) in _CASE_OPTIONS.items():
+        if only is None or dest in only:
+            if group not in groups:
+                groups[group] = parser.add_argument_group(_GROUP_TITLES[group])
+            groups[group].add_argument(flag, dest=dest, **kwargs)
 
 
 def _point(values: list[float], *, base: tuple[float, float, float], option: str) -> tuple[float, float, float]:
@@ -79,23 +122,31 @@ def _point(values: list[float], *, base: tuple[float, float, float], option: str
     raise AssertionError  # unreachable: raise_bad_input raises
 
 
+def _given(args: argparse.Namespace, pairs: tuple[tuple[str, str], ...]) -> dict:
+    """{field: value} of the options (option dest, case field) that were given (not None)."""
+    return {field: getattr(args, option) for option, field in pairs if getattr(args, option, None) is not None}
+
+
 def case_from_args(args: argparse.Namespace):
-    """Load the case and apply the override options (so validate them) before any work."""
+    """Load the case and apply the override options (so validate them) before any work.
+
+    Options the command's parser does not have (see ``add_case_arguments(only=...)``) leave
+    the case's values."""
     from bracemj.case import load_case
     from bracemj.surfaces import lift
 
+    args = argparse.Namespace(**{**{dest: None for dest in _CASE_OPTIONS}, "free": False, **vars(args)})
     case = load_case(args.case)
-    top: dict = {}
+    top = _given(args, (("load", "load_kg"), ("duration", "duration_s"), ("timestep", "timestep_s"),
+                        ("reducer_side", "reducer_friction_side"), ("controller", "controller")))
     if args.free:
         top["braced"] = False
-    for option, field in (("load", "load_kg"), ("duration", "duration_s"), ("timestep", "timestep_s"),
-                          ("reducer_side", "reducer_friction_side"), ("controller", "controller")):
-        if getattr(args, option) is not None:
-            top[field] = getattr(args, option)
     if args.hand0 is not None:
         top["hand0_m"] = _point(args.hand0, base=case.initial_hand_m, option="--hand0")
     case = case.replace(**top) if top else case
-    traj: dict = {}
+    posture = _given(args, (("posture_kp", "kp_Nm_per_rad"), ("posture_kd", "kd_Nms_per_rad")))
+    case = case.replace(posture=dataclasses.replace(case.posture, **posture)) if posture else case
+    traj = _given(args, (("kp_hand", "kp_N_per_m"), ("kd_hand", "kd_Ns_per_m")))
     if args.center is not None:
         traj["center_m"] = _point(args.center, base=case.trajectory.center_m, option="--center")
     if args.radius is not None:
@@ -116,10 +167,12 @@ def case_from_args(args: argparse.Namespace):
                             if len(case.braces) > 1 else f"--force takes 1 value (one brace), got {len(args.force)}")
         for i, f in enumerate(forces):
             case = case.replace_brace(i, force_N=f)
-    for option, field in (("friction", "friction"), ("controller_friction", "controller_friction")):
-        if getattr(args, option) is not None:
-            for i in range(len(case.braces)):
-                case = case.replace_brace(i, **{field: getattr(args, option)})
+    if (args.kp_brace is not None or args.kd_brace is not None) and not case.braces:
+        raise_bad_input(f"--kp-brace and --kd-brace need a case with braces; case {case.name!r} has none")
+    every_brace = _given(args, (("friction", "friction"), ("controller_friction", "controller_friction"),
+                                ("kp_brace", "kp_N_per_m"), ("kd_brace", "kd_Ns_per_m")))
+    for i in range(len(case.braces) if every_brace else 0):
+        case = case.replace_brace(i, **every_brace)
     return case
 
 
@@ -159,7 +212,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     add_cases_parser(subparsers)
 
 
-def _human(summary) -> str:
+def format_summary(summary: RunSummary) -> str:
+    """The text summary of a run that ``bracemj simulate`` prints: status, energies [J], hand
+    error [m], each brace's contact and normal force [N], rank(B), steps and wall time [s]."""
     s = summary
     sc = s.scenario
     kind = "braced" if sc["braced"] and sc["brace"] else "free"
@@ -214,7 +269,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result.summary.to_dict(), indent=2))
     else:
-        print(_human(result.summary))
+        print(format_summary(result.summary))
         print(f"  wrote {out / 'summary.json'} and {out / 'timeseries.npz'}")
     return 0
 
@@ -237,6 +292,8 @@ def check_out_dir(value: str, *, option: str = "--out") -> Path:
     while not probe.exists():
         missing.append(probe)
         probe = probe.parent
+    if not probe.is_dir():
+        raise_bad_input(f"{option} {value}: {probe} exists and is not a folder")
     try:
         path.mkdir(parents=True, exist_ok=True)
         writable = os.access(path, os.W_OK | os.X_OK)

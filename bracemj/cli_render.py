@@ -5,32 +5,41 @@ from __future__ import annotations
 import argparse
 import warnings
 
-from bracemj.cli import add_case_arguments, case_from_args
+from bracemj.cli import add_case_arguments, case_from_args, raise_bad_input
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``bracemj render`` and ``bracemj view``."""
-    from bracemj.render import AUTO_CAMERA, DEFAULT_CAMERA, QUALITY_CHOICES
+    from bracemj.render import AUTO_CAMERA, QUALITY_CHOICES
 
     p = subparsers.add_parser(
-        "render", allow_abbrev=False, help="simulate and write an H.264 MP4 (offscreen, no display needed)",
-        description="Simulate a case and write its video: target circle, hand trail, one force arrow per brace "
-                    "and a text line (t, E_sum, f_n) over the arm.",
+        "render", allow_abbrev=False, help="simulate (or load a saved run) and write an H.264 MP4 (offscreen)",
+        description="Simulate a case, or load a run saved by 'bracemj simulate --out DIR' (--from DIR), and write "
+                    "its video: target circle, hand trail, joints and base, one force arrow per brace and a text "
+                    "line (t, E_sum, f_n) over the arm.",
     )
+    before = {a.dest for a in p._actions}
     add_case_arguments(p)
+    # Each case option's name and default, so that --from can refuse them.
+    p.set_defaults(case_options={a.dest: (a.option_strings[0], a.default) for a in p._actions if a.dest not in before})
+    p.add_argument("--from", dest="source", metavar="DIR",
+                   help="draw the run saved in DIR (timeseries.npz and summary.json of 'bracemj simulate --out "
+                        "DIR', also an online run's) instead of simulating; no case options then")
     p.add_argument("--out", required=True, metavar="FILE.mp4", help="the video to write")
     p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     p.add_argument("--width", type=int, default=640, metavar="PX", help="width of one panel, even (default 640)")
     p.add_argument("--height", type=int, default=480, metavar="PX", help="height, even (default 480)")
     p.add_argument("--camera", default=None, metavar="NAME",
-                   help=f"a camera of the case's MJCF, or '{AUTO_CAMERA}' to frame the arm and the target circle "
-                        f"(default: '{DEFAULT_CAMERA}' if the MJCF has it, else {AUTO_CAMERA})")
+                   help=f"a camera of the case's MJCF, or '{AUTO_CAMERA}' (default): frame the arm over the whole "
+                        "run (both panels alike) and the target circle")
     p.add_argument("--compare", action="store_true",
                    help="braced (left) and free (right) side by side, one time base, the braced case's surfaces "
                         "as ghosts in the free panel; the video is 2 x width wide")
-    p.add_argument("--frames", metavar="DIR", help="also write every frame as DIR/frame_00000.png, ...")
+    p.add_argument("--frames", metavar="DIR",
+                   help="also write every frame as DIR/frame_00000.png, ... (DIR must be empty or new)")
     p.add_argument("--quality", choices=QUALITY_CHOICES, default="auto",
-                   help="high: shadows, 4x MSAA, reflection; medium: 4x MSAA; low: none of them, no skybox; "
+                   help="high: shadows, 4x MSAA, reflection; medium: 4x MSAA; low: none of them, a flat light "
+                        "backdrop instead of the skybox; "
                         "auto (default): low on a software renderer (Mesa llvmpipe), else high")
     p.set_defaults(run=run_render)
 
@@ -51,17 +60,24 @@ def run_render(args: argparse.Namespace) -> int:
     from bracemj.errors import ContactLostWarning
     from bracemj.render import render
 
-    case = case_from_args(args)
+    if args.source is not None:
+        given = [opt for dest, (opt, default) in args.case_options.items() if getattr(args, dest) != default]
+        if given:
+            raise_bad_input(f"--from draws the saved run's own case; drop the case options ({', '.join(given)})")
+        case = None
+    else:
+        case = case_from_args(args)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ContactLostWarning)
-        report = render(case, out=args.out, fps=args.fps, width=args.width, height=args.height,
+        report = render(case, out=args.out, source=args.source, fps=args.fps, width=args.width, height=args.height,
                         camera=args.camera, compare=args.compare, frames_dir=args.frames, quality=args.quality)
     for w in caught:
         print(f"  note: {w.message}")
     print(f"wrote {report.path}: {report.frames} frames, {report.width}x{report.height} at {report.fps:g} fps "
           f"(OpenGL {report.backend.name}: {report.backend.renderer}; quality {report.quality.name}; "
           f"camera {report.camera})")
-    print(f"  simulation {report.simulate_s:.2f} s, drawing and encoding {report.render_s:.2f} s wall time")
+    first = "loading" if args.source is not None else "simulation"
+    print(f"  {first} {report.simulate_s:.2f} s, drawing and encoding {report.render_s:.2f} s wall time")
     if args.frames:
         print(f"  frames in {args.frames}/frame_00000.png ...")
     return 0

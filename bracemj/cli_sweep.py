@@ -10,6 +10,7 @@ import signal
 import sys
 from collections.abc import Iterator
 
+from bracemj.cli import add_case_arguments, case_from_args
 from bracemj.errors import CaseError
 
 #: How long ``--dask`` waits for the scheduler to answer [s].
@@ -20,31 +21,9 @@ _PAPER_CENTERS = "0.8,0.9,1.0"
 _PAPER_BRACES = "0.2:1.0:0.05"
 
 
-def _add_base_case_arguments(parser: argparse.ArgumentParser) -> None:
-    """The case and the overrides a study applies to every run (the other case options of
-    ``simulate`` are what the studies vary)."""
-    g = parser.add_argument_group("case (default: the paper's Sec. 4.1 braced case; see 'bracemj cases')")
-    g.add_argument("--case", default="paper", metavar="NAME_OR_FILE",
-                   help="a shipped case name or a case file (.toml) (default: paper)")
-    g.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time of each run [s]")
-    g.add_argument("--timestep", type=float, default=None, metavar="S", help="physics step [s]")
-    g.add_argument("--friction", type=float, default=None, metavar="MU",
-                   help="every surface's friction coefficient mu (0 = frictionless)")
-    g.add_argument("--controller-friction", type=float, default=None, metavar="K",
-                   help="the controller's sliding-friction K of Eq. 13 for every brace, 0 <= K < 1")
-
-
-def _base_case(args: argparse.Namespace):
-    """The case with the overrides of :func:`_add_base_case_arguments`, through
-    :func:`bracemj.cli.case_from_args` (every other case option left at the case's value)."""
-    from bracemj.cli import _Parser, add_case_arguments, case_from_args
-
-    defaults = _Parser(allow_abbrev=False)
-    add_case_arguments(defaults)
-    ns = defaults.parse_args([])
-    for name in ("case", "duration", "timestep", "friction", "controller_friction"):
-        setattr(ns, name, getattr(args, name))
-    return case_from_args(ns)
+#: The case options a study applies to every run (the other case options of ``simulate`` are
+#: what the studies vary).
+_BASE_CASE_OPTIONS = ("case", "duration", "timestep", "friction", "controller_friction", "controller")
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -58,7 +37,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                     "sweep.csv, one figure per load and the table against the paper. Finished runs are cached in "
                     "OUT/cache, so an interrupted sweep resumes where it stopped.",
     )
-    _add_base_case_arguments(p)
+    add_case_arguments(p, only=_BASE_CASE_OPTIONS)
     g = p.add_argument_group("grid (LIST: a,b,c or inclusive start:stop:step; default: the paper's grid for the "
                              "paper's case, else the case's own value)")
     g.add_argument("--loads", default=None, metavar="LIST", help=f"hand loads M [kg] (paper: {_PAPER_LOADS})")
@@ -94,7 +73,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         description="Nine runs from a 3 x 3 grid (0.1 m) of initial hand positions around the "
                                     "trajectory's centre, in its plane; figures of e(t) and e_ij(t) and the table "
                                     "against the paper.")
-    _add_base_case_arguments(iv)
+    add_case_arguments(iv, only=_BASE_CASE_OPTIONS)
     iv.add_argument("--out", default="bracemj_initial_values", metavar="DIR",
                     help="output folder (default: bracemj_initial_values)")
     iv.set_defaults(run=run_initial_values_command)
@@ -126,7 +105,7 @@ def _grid(args: argparse.Namespace):
     if args.max_runs < 1:
         raise CaseError(f"--max-runs must be >= 1, got {args.max_runs}")
     default = Grid.for_case(load_case(args.case))
-    changes = {"base": _base_case(args), "max_runs": args.max_runs}
+    changes = {"base": case_from_args(args), "max_runs": args.max_runs}
     for option, field in (("loads", "loads_kg"), ("centers_y", "centers_y_m"), ("braces", "braces_y_m"),
                           ("forces", "forces_N")):
         text = getattr(args, option)
@@ -184,7 +163,7 @@ def run_initial_values_command(args: argparse.Namespace) -> int:
     from bracemj.study import initial_values, write_initial_values
 
     out = check_out_dir(args.out)
-    study = initial_values(_base_case(args))  # every start is checked before the first run
+    study = initial_values(case_from_args(args))  # every start is checked before the first run
     files = write_initial_values(study, out_dir=out)
     print(files[-2].read_text(), end="")
     for path in files:

@@ -91,6 +91,20 @@ class Command(NamedTuple):
     hand_error_m: np.ndarray
 
 
+def batch_surfaces(cases: Sequence[Case]) -> list[Surface]:
+    """The surfaces of the active braces that every run of a controller batch shares.
+
+    Raises:
+        CaseError: The runs differ in their braced flag or surfaces.
+    """
+    first = cases[0]
+    surfaces = [b.surface for b in first.active_braces]
+    for c in cases[1:]:
+        if c.braced != first.braced or [b.surface for b in c.active_braces] != surfaces:
+            raise CaseError("one controller batch needs the same braced flag and surfaces in every run")
+    return surfaces
+
+
 def _stacked(cases: Sequence[Case], get: Callable[[Case], object]) -> np.ndarray:
     return np.asarray([get(c) for c in cases], dtype=float)
 
@@ -155,10 +169,7 @@ class PaperController:
                   ) -> PaperController:
         """The controller of runs that share an arm layout, braces' sites and surfaces."""
         first = cases[0]
-        surfaces = [b.surface for b in first.active_braces]
-        for c in cases[1:]:
-            if c.braced != first.braced or [b.surface for b in c.active_braces] != surfaces:
-                raise CaseError("one controller batch needs the same braced flag and surfaces in every run")
+        surfaces = batch_surfaces(cases)
         p = len(surfaces)
         return cls(
             braced=first.braced and p > 0,
@@ -243,7 +254,8 @@ class PaperController:
         rank_b = rank(jc, state.site_jac[:, 1:])
         full = rank_b == p
         if p == 1:
-            sol = rhs / bbt[:, 0]
+            with np.errstate(divide="ignore", invalid="ignore"):  # B = 0 is caught by rank_b
+                sol = rhs / bbt[:, 0]
         elif full.all():
             sol = np.linalg.solve(bbt, rhs[..., None])[..., 0]
         else:  # a brace lost force controllability: no force law for that run (NaN torque)

@@ -29,8 +29,14 @@ the floor stays a lower bound).
 
 When E is square the posture is a function of the circle's phase, so one period is sampled
 (:data:`SAMPLES_PER_PERIOD` instants) and integrated over the window by its Fourier series
-(exact for harmonics below half the sample count); otherwise the window is sampled in time
-order and integrated by the trapezoidal rule.
+(exact for harmonics below half the sample count); otherwise (a redundant arm, e.g. the free
+arm) the window is sampled in time order, integrated by the trapezoidal rule, and the motion
+is the minimum-norm one the warm-started IK follows: a floor of that motion, not a bound over
+all motions.
+
+A bound for a controller that tracks exactly on a rigid table; where links before a brace lie
+straight along its surface (the paper's arm at y_d2 = 1.0 m) the tangent row vanishes and the
+floor is singular (docs/floor.md).
 """
 
 from __future__ import annotations
@@ -127,8 +133,8 @@ class Floor:
         case: The case.
         window_s: (start, end) of the energy window [s].
         motion: The sampled exact motion.
-        variants: name -> :class:`Variant` (``fixed`` only for a braced case; a free case has
-            the single variant ``free``).
+        variants: name -> :class:`Variant`: ``fixed``, ``normal`` and ``cone`` for a braced
+            case; a free case has the single variant ``free``.
     """
 
     case: Case

@@ -63,7 +63,11 @@ def closed_form_posture(case: Case, arm: Arm) -> np.ndarray | None:
     return q
 
 
-@functools.lru_cache(maxsize=256)
+#: Postures kept (a sweep's grid cycles through all of its cases).
+_POSTURE_CACHE_SIZE = 4096
+
+
+@functools.lru_cache(maxsize=_POSTURE_CACHE_SIZE)
 def _posture(case: Case, arm: Arm) -> tuple[float, ...]:
     try:
         exact = closed_form_posture(case, arm)

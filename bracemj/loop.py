@@ -52,7 +52,6 @@ class ClosedLoop:
         self._jac = np.zeros((1, len(self._sites), 3, nv))
         self._jacdot = np.zeros((len(case.braces), 3, nv))
         self._bodies = [int(m.site_bodyid[s]) for s in self._sites]
-        self._b = np.zeros((1, max(1, len(case.braces)), nv))
         self._warnings = mjcompat.warning_counts(self.data)
         self._braced_controller = self.controller
         self._own_model = False
@@ -61,9 +60,10 @@ class ClosedLoop:
         self.last_state: State | None = None
 
     def _solve(self, rows: np.ndarray) -> np.ndarray:
-        out = self._b[:, : rows.shape[1]]
+        """M^-1 applied to rows (1, k, nv) with MuJoCo's factorization of the current state."""
+        out = np.empty_like(rows, dtype=float)
         mujoco.mj_solveM(self.arm.model, self.data, out[0], np.ascontiguousarray(rows[0]))
-        return out.copy()
+        return out
 
     def state(self) -> State:
         """The controller's view of the current data (after ``mj_step1`` or ``mj_forward``).

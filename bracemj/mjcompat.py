@@ -362,3 +362,13 @@ def passive_viewer(model: mujoco.MjModel, data: mujoco.MjData, *, key_callback: 
         handle.close()
         for thread in started:
             thread.join(VIEWER_JOIN_TIMEOUT_S)
+
+
+def hide_viewer_panels(handle) -> None:
+    """Hide a passive viewer's left and right UI panels (what ``launch_passive(...,
+    show_left_ui=False, show_right_ui=False)`` does at start; MuJoCo 3.x-4.0 keep the flags on the
+    handle's private ``_Simulate`` object). The user can still show them (Tab, Shift-Tab)."""
+    sim = handle._sim()
+    if sim is not None:
+        sim.ui0_enable = False
+        sim.ui1_enable = False

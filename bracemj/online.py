@@ -444,7 +444,7 @@ def run_simulate_online(args, *, case: Case, out_dir: Path) -> int:
     """
     import sys
 
-    from bracemj.cli import _human
+    from bracemj.cli import format_summary as _human
     from bracemj.load_schedule import parse_load_schedule
 
     schedule = None if args.load_schedule is None else parse_load_schedule(args.load_schedule)

@@ -53,7 +53,8 @@ part to the tangential residual (tests/test_optimal.py).
 
 Cost: the rows, a few (k + c) x (k + c) products, one pseudo-inverse and, for the runs whose
 closed form leaves the cone, one daqp call each (about 40 us; the batch loops over those
-runs): a single run takes about 0.75 ms per step with MuJoCo's step (the paper's law 0.5 ms).
+runs): a single 30 s run takes 16 s, 0.54 ms per step with MuJoCo's (the paper's law: 4 s), and
+the batched engine about 8 times the paper's law per run and step.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from bracemj.case import Case
-from bracemj.controller import RANK_RTOL, Command, MassSolver, State, rank
+from bracemj.controller import RANK_RTOL, Command, MassSolver, State, batch_surfaces, rank
 from bracemj.errors import CaseError
 from bracemj.qp import cone_constraints, copper_weights, min_copper
 from bracemj.surfaces import Surface
@@ -192,10 +193,7 @@ class OptimalController:
                   fixed_normal_force: bool = False) -> OptimalController:
         """The controller of runs that share an arm layout, braces' sites and surfaces."""
         first = cases[0]
-        surfaces = [b.surface for b in first.active_braces]
-        for c in cases[1:]:
-            if c.braced != first.braced or [b.surface for b in c.active_braces] != surfaces:
-                raise CaseError("one controller batch needs the same braced flag and surfaces in every run")
+        surfaces = batch_surfaces(cases)
         p = len(surfaces)
         resistance = _per_run(cases, lambda m: m.resistance_ohm)
         gear = _per_run(cases, lambda m: m.gear)
@@ -300,7 +298,7 @@ class OptimalController:
         if rdot is not None:
             rw["task_acc"][:, :k_h] -= np.matmul(rdot, state.qvel[:, :, None])[..., 0]
         e_rows = np.concatenate([r, s_rows], axis=1)
-        phi = _solve_rows(solve_mass, e_rows)                                   # E G, (n, k + c, nv)
+        phi = solve_mass(np.ascontiguousarray(e_rows))                                   # E G, (n, k + c, nv)
         ege = np.matmul(phi, np.swapaxes(e_rows, 1, 2))                          # E G E^T
         inv_lambda = ege[:, :k, :k]
         if nc:
@@ -331,12 +329,6 @@ class OptimalController:
         b_s = phi[:, k:]
         a_s = np.matmul(b_s, state.bias[:, :, None])[..., 0] - rw["contact_acc"]
         return sol.torque_Nm, b_s, a_s
-
-
-def _solve_rows(solve_mass: MassSolver, rows: np.ndarray) -> np.ndarray:
-    """M^-1 applied to rows (n, k, nv), one row at a time (ClosedLoop's solver takes at most
-    max(1, p) rows per call)."""
-    return np.concatenate([solve_mass(np.ascontiguousarray(rows[:, j:j + 1])) for j in range(rows.shape[1])], axis=1)
 
 
 def _gram_pinv(gram: np.ndarray) -> np.ndarray:
@@ -374,7 +366,7 @@ def predicted_contact_forces(controller: OptimalController, state: State, solve_
     components of the sticking braces along their tangential tasks' tangents."""
     rows = controller.rows(state)
     s_rows, acc = rows["contact"], rows["contact_acc"]
-    b_s = _solve_rows(solve_mass, s_rows)
+    b_s = solve_mass(np.ascontiguousarray(s_rows))
     a_mat = np.matmul(b_s, np.swapaxes(s_rows, 1, 2))
     rhs = np.matmul(b_s, (state.bias - applied_torque_Nm)[:, :, None])[..., 0] - acc
     return np.matmul(_gram_pinv(a_mat), rhs[..., None])[..., 0]

@@ -6,7 +6,10 @@
   push on the arm: its length is MuJoCo's contact normal force times
   :data:`FORCE_ARROW_M_PER_N`, and it is absent whenever that force is zero (free arm,
   contact lost);
-- a text line with the time t, the motor energy E_sum so far and each brace's normal force f_n.
+- a text line with the time t, the motor energy E_sum so far and each brace's normal force f_n;
+- the joints (a dark disc along each hinge's axis) and the base (a block under the first joint);
+- on the cheap preset (no skybox), a light backdrop behind everything: one flat quad near the far
+  clipping plane, a fifth of the skybox's cost on a CPU rasterizer.
 
 The functions append ``mjvGeom`` entries to a ``mjvScene`` (the offscreen renderer's scene, or
 the passive viewer's ``user_scn``); everything is in world coordinates [m].
@@ -58,6 +61,24 @@ LABEL_LEFT_FRACTION = 0.96
 ARROW_RGBA = np.array([0.95, 0.05, 0.05, 1.0], np.float32)
 CIRCLE_RGBA = np.array([0.1, 0.75, 0.2, 1.0], np.float32)
 TRAIL_RGBA = np.array([1.0, 0.85, 0.1, 1.0], np.float32)
+#: Joints and base: dark grey (chromaticity 1/3 each, >= 0.1 from every link colour).
+JOINT_RGBA = np.array([0.25, 0.25, 0.25, 1.0], np.float32)
+#: The backdrop (light grey-blue; emission makes it flat whatever the lights).
+BACKDROP_RGBA = np.array([0.9, 0.92, 0.95, 1.0], np.float32)
+BACKDROP_EMISSION = 0.6
+#: The backdrop stands this fraction of the far clipping distance in front of the camera [-],
+#: and overhangs the picture's edges by this factor [-].
+BACKDROP_DEPTH_FRACTION = 0.9
+BACKDROP_OVERHANG = 1.1
+#: A joint's disc: radius and half length along its axis [m] (links of the shipped arms are
+#: 0.018 m in radius, so the disc shows around them).
+JOINT_RADIUS_M = 0.03
+JOINT_HALF_LENGTH_M = 0.03
+#: The base block's half size [m], centred under the first joint's anchor by its half height.
+BASE_HALF_SIZE_M = (0.07, 0.07, 0.04)
+#: Opacity of surfaces drawn for reference only (no collision): the braced case's surfaces in a
+#: free run's panel, the viewer's surfaces after F9 [-].
+GHOST_ALPHA = 0.3
 _EYE = np.eye(3).ravel()
 _ZERO3 = np.zeros(3)
 
@@ -196,6 +217,47 @@ def add_overlays(scene: mujoco.MjvScene, *, circle_m: np.ndarray, trail: Trail, 
         mujoco.mjv_initGeom(arrow, mujoco.mjtGeom.mjGEOM_ARROW, _ZERO3, _ZERO3, _EYE, ARROW_RGBA)
         mjcompat.arrow_connector(arrow, radius_m=FORCE_ARROW_RADIUS_M, start=start,
                                  end=start + FORCE_ARROW_M_PER_N * force * normal)
+
+
+def add_backdrop(scene: mujoco.MjvScene, *, far_m: float, aspect: float) -> None:
+    """A light, flat quad filling the picture behind everything (the camera of ``mjv_updateScene``).
+
+    Args:
+        scene: The scene to draw into (after ``mjv_updateScene``).
+        far_m: The far clipping distance [m] (the backdrop stands at
+            :data:`BACKDROP_DEPTH_FRACTION` of it).
+        aspect: Picture width / height.
+    """
+    geom = _next_geom(scene)
+    if geom is None:
+        return
+    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+    forward, up = np.asarray(cam.forward, dtype=float), np.asarray(cam.up, dtype=float)
+    right = np.cross(forward, up)
+    depth = BACKDROP_DEPTH_FRACTION * far_m
+    half_h = BACKDROP_OVERHANG * depth * cam.frustum_top / cam.frustum_near
+    # The box's local z (thin side) along the view axis, local x right, y up.
+    mat = np.stack([right, up, -forward], axis=1).ravel()
+    size = np.array([half_h * aspect, half_h, JOINT_HALF_LENGTH_M])
+    mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_BOX, size, np.asarray(cam.pos, dtype=float) + depth * forward,
+                        mat, BACKDROP_RGBA)
+    geom.emission = BACKDROP_EMISSION
+
+
+def add_joints(scene: mujoco.MjvScene, *, anchors_m: np.ndarray, axes: np.ndarray) -> None:
+    """A disc at each joint (``anchors_m`` (n, 3) [m], unit ``axes`` (n, 3)) and the base block
+    under the first one."""
+    for anchor, axis in zip(anchors_m, axes, strict=True):
+        geom = _next_geom(scene)
+        if geom is None:
+            return
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CYLINDER, _ZERO3, _ZERO3, _EYE, JOINT_RGBA)
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CYLINDER, JOINT_RADIUS_M, anchor - JOINT_HALF_LENGTH_M * axis,
+                             anchor + JOINT_HALF_LENGTH_M * axis)
+    base = _next_geom(scene) if len(anchors_m) else None
+    if base is not None:
+        center = np.asarray(anchors_m[0], dtype=float) - np.array([0.0, 0.0, BASE_HALF_SIZE_M[2]])
+        mujoco.mjv_initGeom(base, mujoco.mjtGeom.mjGEOM_BOX, np.array(BASE_HALF_SIZE_M), center, _EYE, JOINT_RGBA)
 
 
 def add_text_label(scene: mujoco.MjvScene, *, text: str, aspect: float) -> None:

@@ -54,8 +54,9 @@ class MovePlan:
     Attributes:
         speed_m_per_s: Peak speed of the target along the surface [m/s].
         kp_N_per_m: The tangential task's K_p during the move [N/m]: its pull K_p d must beat
-            mu f_n plus the arm's tangential load (about 30 N on the paper's arm) within a lag d
-            of about a centimetre.
+            mu f_n (15 N at 30 N) plus the arm's tangential load (up to about 16 N on the
+            paper's arm) within a lag d of about a centimetre (plus K_d v / K_p = 2.7 cm at
+            0.2 m/s while sliding).
         kd_Ns_per_m: Its K_d during the move [N s/m] (damping ratio about 2.6 for the ~2 kg the
             elbow carries, like the case's 150/75).
         force_N: f_nd during the move [N] (None: the brace's own).

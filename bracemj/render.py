@@ -1,20 +1,23 @@
 """Offscreen video of a run: MuJoCo's ``Renderer`` draws, mediapy encodes H.264 with the
 ffmpeg that imageio-ffmpeg ships (so ``pip install`` alone suffices).
 
-How frames are made: simulate first, then replay. :func:`bracemj.simulate.simulate` runs the
-closed loop at its own step h and records every step; frame j shows the recorded state at
-t_j = j / fps (step k = round(t_j / h)): q goes into an MjData, ``mj_forward`` places the
-bodies, the Renderer draws and the overlays (:mod:`bracemj.overlay`) are added. So the video
-shows exactly the run whose figures ``bracemj simulate`` reports (E_sum and f_n are the
-recorded values, not recomputed), physics and frame rate are independent, ``--compare`` has
-one time base for both runs, and this module holds no physics.
+How frames are made: simulate first (or load a saved run, :func:`load_run`), then replay.
+:func:`bracemj.simulate.simulate` runs the closed loop at its own step h and records every step
+(a saved run every k-th, ``--record-every``); frame j shows the recorded sample whose time
+``t_s`` is nearest to t_j = j / fps: q goes into an MjData, ``mj_forward`` places the bodies,
+the Renderer draws and the overlays (:mod:`bracemj.overlay`) are added from the recorded series
+(brace arrows at the recorded ``brace_m`` with the recorded ``normal_force_N``, so a run whose
+brace targets move, ``--brace-optimizer``, shows the move). So the video shows exactly the run
+whose figures ``bracemj simulate`` reports (E_sum and f_n are the recorded values, not
+recomputed), physics and frame rate are independent, ``--compare`` has one time base for both
+runs, and this module holds no physics.
 
 Every panel is drawn with the braced case's model (a free run has the same joints; only
 surfaces, pads and sensors differ, and nothing is simulated while drawing), so a free panel
-shows the braced case's surfaces as translucent ghosts for reference. The camera is the
-MJCF's ``side`` camera if it has one, else (or with ``camera="auto"``) a free camera framing
-the arm's sites and bodies over the whole run and the target circle
-(:func:`bracemj.overlay.frame_points`).
+shows the braced case's surfaces as translucent ghosts for reference. The camera is by default
+a free camera framing the arm's sites and bodies over the whole run (every panel) and the
+target circle (:func:`bracemj.overlay.frame_points`), so both panels of ``--compare`` are framed
+the same; ``camera=NAME`` picks one of the MJCF's cameras.
 
 OpenGL: on a headless Linux box MuJoCo needs ``MUJOCO_GL=egl`` or ``osmesa``.
 :func:`gl_backend` tries the candidates (the user's ``MUJOCO_GL`` alone if set; else EGL
@@ -27,11 +30,14 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import mujoco
@@ -43,10 +49,13 @@ from bracemj.case import Case, paper_case
 from bracemj.errors import BracemjError
 from bracemj.model import Arm, build_model
 from bracemj.overlay import (
+    GHOST_ALPHA,
     TRAIL_SPACING_S,
     Framing,
     OverlayState,
     Trail,
+    add_backdrop,
+    add_joints,
     add_overlays,
     add_text_label,
     circle_points,
@@ -54,7 +63,7 @@ from bracemj.overlay import (
     surface_normals,
     text_line,
 )
-from bracemj.simulate import Result, simulate
+from bracemj.simulate import simulate
 
 #: Substrings of ``GL_RENDERER`` (lower case) that mark a CPU rasterizer.
 SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software")
@@ -74,12 +83,16 @@ VIDEO_QP = 20
 FFMPEG_ARGS = ("-f", "mp4", "-preset", "veryfast")
 #: Seconds a backend probe may take before it counts as failed.
 PROBE_TIMEOUT_S = 60.0
-#: The camera used when the MJCF has one of this name.
-DEFAULT_CAMERA = "side"
-#: The ``camera`` value that asks for automatic framing.
+#: The ``camera`` value that asks for automatic framing (the default).
 AUTO_CAMERA = "auto"
-#: Opacity of the braced case's surfaces drawn in a free run's panel [-].
-GHOST_ALPHA = 0.3
+#: The files of a saved run (``bracemj simulate --out DIR``) that ``--from DIR`` reads.
+SERIES_FILE, SUMMARY_FILE = "timeseries.npz", "summary.json"
+#: Clips with fewer frames are drawn in this process (see :func:`draw_workers`).
+MIN_PARALLEL_FRAMES = 90
+#: Frames a drawing worker takes at a time (fewer round trips; each worker's frames stay in order).
+WORKER_CHUNK_FRAMES = 4
+#: The series a saved run must hold to be drawn.
+DRAWN_SERIES = ("t_s", "q_rad", "hand_m", "target_m", "brace_m", "normal_force_N", "energy_J")
 
 
 class RenderError(BracemjError):
@@ -95,7 +108,7 @@ class Quality:
         shadows: MuJoCo's shadow mapping.
         samples: Multisampling (MSAA) samples of the offscreen buffer (0 = none).
         reflection: The table's reflection (a second pass over the scene).
-        skybox: The gradient skybox (else a black background).
+        skybox: The gradient skybox (else a flat light backdrop, a fifth of its cost on llvmpipe).
     """
 
     name: str
@@ -229,32 +242,99 @@ def resolve_camera(arm: Arm, name: str | None) -> int | None:
 
     Args:
         arm: The model drawn.
-        name: A camera of the MJCF, :data:`AUTO_CAMERA`, or None (:data:`DEFAULT_CAMERA` if the
-            MJCF has it, else automatic).
+        name: A camera of the MJCF, or :data:`AUTO_CAMERA` or None (automatic framing).
 
     Raises:
         RenderError: No such camera; the message lists the valid names.
     """
-    if name == AUTO_CAMERA:
+    if name is None or name == AUTO_CAMERA:
         return None
-    i = mujoco.mj_name2id(arm.model, mujoco.mjtObj.mjOBJ_CAMERA, DEFAULT_CAMERA if name is None else name)
-    if i >= 0 or name is None:
-        return i if i >= 0 else None
+    i = mujoco.mj_name2id(arm.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+    if i >= 0:
+        return i
     valid = ", ".join([*camera_names(arm), AUTO_CAMERA])
     raise RenderError(f"no camera named {name!r} in the MJCF; valid cameras: {valid}")
 
 
-def _framing(arm: Arm, case: Case, results: list[Result], steps: np.ndarray, *, aspect: float) -> Framing:
+@dataclasses.dataclass(frozen=True)
+class Recording:
+    """A recorded run: what a panel draws (a :class:`bracemj.simulate.Result` has the same two fields).
+
+    Attributes:
+        case: The run's inputs.
+        series: The recorded series (see :class:`bracemj.simulate.Result`); at least :data:`DRAWN_SERIES`.
+    """
+
+    case: Case
+    series: dict[str, np.ndarray]
+
+
+def load_run(folder: str | os.PathLike[str]) -> Recording:
+    """The run saved in ``folder`` by ``bracemj simulate --out`` (also an online run's folder).
+
+    The case is ``summary.json``'s ``scenario``; the series are ``timeseries.npz``'s, recorded
+    every step or every k-th (``--record-every``): ``t_s`` must increase in whole steps of the
+    case's time step h, and every drawn series must have one sample per ``t_s``.
+
+    Raises:
+        RenderError: A file is missing or unreadable, or the series do not fit the case.
+        CaseError: The saved case is not valid.
+    """
+    folder = Path(folder)
+    where = f"--from {str(folder)!r}"
+    for name in (SUMMARY_FILE, SERIES_FILE):
+        if not (folder / name).is_file():
+            raise RenderError(f"{where}: no {name} (a folder written by 'bracemj simulate --out DIR')")
+    try:
+        summary = json.loads((folder / SUMMARY_FILE).read_text())
+        scenario = summary["scenario"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise RenderError(f"{where}: {SUMMARY_FILE} has no readable 'scenario' ({type(exc).__name__}: {exc})") from None
+    case = Case.from_dict(scenario)
+    try:
+        with np.load(folder / SERIES_FILE) as npz:
+            series = {name: npz[name] for name in npz.files}
+    except (OSError, ValueError) as exc:
+        raise RenderError(f"{where}: cannot read {SERIES_FILE} ({exc})") from None
+    missing = [name for name in DRAWN_SERIES if name not in series]
+    if missing:
+        raise RenderError(f"{where}: {SERIES_FILE} lacks the series {', '.join(missing)}")
+    t = series["t_s"]
+    bad = [name for name in DRAWN_SERIES if len(series[name]) != len(t)]
+    if bad or not len(t):
+        raise RenderError(f"{where}: {', '.join(bad) or 't_s'} must have one sample per t_s ({len(t)} samples)")
+    steps = t / case.timestep_s
+    if not (np.all(np.diff(t) > 0) and np.allclose(steps, np.round(steps), rtol=0.0, atol=1e-6)):
+        raise RenderError(f"{where}: t_s must increase in whole steps of the case's time step "
+                          f"{case.timestep_s:g} s (every step or every k-th)")
+    return Recording(case, series)
+
+
+def frame_samples(t_s: np.ndarray, frame_times_s: np.ndarray) -> np.ndarray:
+    """For each frame time, the index of the recorded sample nearest to it (the earlier one on a tie).
+
+    Args:
+        t_s: Recorded sample times, increasing [s].
+        frame_times_s: Frame times [s].
+    """
+    right = np.clip(np.searchsorted(t_s, frame_times_s), 1, len(t_s) - 1) if len(t_s) > 1 else np.zeros(
+        len(frame_times_s), int)
+    left = np.maximum(right - 1, 0)
+    later = np.abs(t_s[right] - frame_times_s) < np.abs(frame_times_s - t_s[left])
+    return np.where(later, right, left)
+
+
+def _framing(arm: Arm, case: Case, runs: list[Recording], samples: list[np.ndarray], *, aspect: float) -> Framing:
     """The free camera that shows every site and body of every run at every frame, and the circle."""
     m = arm.model
     d = mujoco.MjData(m)
     points = [circle_points(case.trajectory)]
-    for res in results:
-        for q in res.series["q_rad"][steps]:
+    for run, k in zip(runs, samples, strict=True):
+        for q in run.series["q_rad"][k]:
             d.qpos[:] = q
             mujoco.mj_kinematics(m, d)
             points += [d.site_xpos.copy(), d.xpos[1:].copy()]
-    d.qpos[:] = results[0].series["q_rad"][0]
+    d.qpos[:] = runs[0].series["q_rad"][0]
     mujoco.mj_kinematics(m, d)
     return frame_arm(m, d, first_joint=case.joints[0], hand_site=arm.hand_site, points_m=np.concatenate(points),
                      aspect=aspect)
@@ -265,32 +345,38 @@ class _Replay:
 
     Args:
         arm: The model drawn (the braced case's; see the module docstring).
-        result: The run.
+        run: The recorded run.
         renderer: Its Renderer.
         camera: A camera id of ``arm``'s model, or the free camera.
         quality: The preset.
     """
 
-    def __init__(self, arm: Arm, result: Result, renderer: mujoco.Renderer, *, camera: int | Framing,
+    def __init__(self, arm: Arm, run: Recording, renderer: mujoco.Renderer, *, camera: int | Framing,
                  quality: Quality) -> None:
-        self.arm, self.result, self.renderer = arm, result, renderer
+        self.arm, self.run, self.renderer = arm, run, renderer
         self.camera = camera if isinstance(camera, int) else camera.apply(mujoco.MjvCamera())
         self.data = mujoco.MjData(arm.model)
-        case = result.case
+        case = run.case
         self.circle_m = circle_points(case.trajectory)
         self.trail = Trail(window_s=case.trajectory.period_s, spacing_s=TRAIL_SPACING_S)
-        self._trail_k = 0  # next recorded step offered to the trail
+        self._trail_k = 0  # next recorded sample offered to the trail
         self._braces = case.active_braces
         # The braced case's surfaces are ghosts in a free run's panel.
         self._ghosts = set() if case.braced else {b.surface_geom for b in arm.braces}
-        s = result.series
-        self._q, self._hand, self._brace = s["q_rad"], s["hand_m"], s["brace_m"]
+        m = arm.model
+        self._joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in case.joints]
+        s = run.series
+        self._t, self._q, self._hand, self._brace = s["t_s"], s["q_rad"], s["hand_m"], s["brace_m"]
         self._target, self._force = s["target_m"], s["normal_force_N"]
-        # Energy up to the start of step k (the series holds it at each step's end).
-        total = s["energy_J"].sum(axis=1)
-        self._energy = np.concatenate([[0.0], total[:-1]])
-        self._h = case.timestep_s
-        self._trail_every = max(1, round(TRAIL_SPACING_S / self._h))
+        # Energy at the start of each recorded step (the series holds it at each step's end, t_s + h):
+        # linear between samples, exact when every step is recorded.
+        h = case.timestep_s
+        self._energy = np.interp(self._t, np.concatenate([[0.0], self._t + h]),
+                                 np.concatenate([[0.0], s["energy_J"].sum(axis=1)]))
+        spacing = float(np.median(np.diff(self._t))) if len(self._t) > 1 else h
+        self._trail_every = max(1, round(TRAIL_SPACING_S / spacing))
+        self._backdrop = not quality.skybox
+        self._far_m = float(m.vis.map.zfar * m.stat.extent)
         flags = renderer.scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = quality.shadows
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = quality.reflection
@@ -298,10 +384,10 @@ class _Replay:
         self._aspect = renderer.width / renderer.height
 
     def state(self, k: int) -> OverlayState:
-        """What the overlays show at recorded step ``k``."""
+        """What the overlays show at recorded sample ``k``."""
         brace = self._brace[k]
         return OverlayState(
-            t_s=k * self._h, braced=self.result.case.braced, target_m=self._target[k], brace_m=brace,
+            t_s=float(self._t[k]), braced=self.run.case.braced, target_m=self._target[k], brace_m=brace,
             brace_normal=surface_normals(self._braces, brace), normal_force_N=self._force[k],
             energy_J=float(self._energy[k]),
         )
@@ -314,7 +400,7 @@ class _Replay:
                 g.rgba[3] = GHOST_ALPHA
 
     def draw(self, k: int, out: np.ndarray) -> OverlayState:
-        """Render recorded step ``k`` into ``out`` (height, width, 3) uint8."""
+        """Render recorded sample ``k`` into ``out`` (height, width, 3) uint8."""
         st = self.state(k)
         m, d = self.arm.model, self.data
         d.qpos[:] = self._q[k]
@@ -322,17 +408,108 @@ class _Replay:
         # The trail takes the recorded hand every TRAIL_SPACING_S up to this frame, whatever the frame rate.
         i = self._trail_k
         while i <= k:
-            self.trail.add(i * self._h, self._hand[i])
+            self.trail.add(float(self._t[i]), self._hand[i])
             i += self._trail_every
         self._trail_k = i
         r = self.renderer
         r.update_scene(d, camera=self.camera)
+        scene = r.scene
         if self._ghosts:
-            self._ghost(r.scene)
-        add_overlays(r.scene, circle_m=self.circle_m, trail=self.trail, state=st)
-        add_text_label(r.scene, text=text_line(st), aspect=self._aspect)
+            self._ghost(scene)
+        if self._backdrop:
+            add_backdrop(scene, far_m=self._far_m, aspect=self._aspect)
+        add_joints(scene, anchors_m=d.xanchor[self._joints], axes=d.xaxis[self._joints])
+        add_overlays(scene, circle_m=self.circle_m, trail=self.trail, state=st)
+        add_text_label(scene, text=text_line(st), aspect=self._aspect)
         r.render(out=out)
         return st
+
+
+@dataclasses.dataclass(frozen=True)
+class _DrawSpec:
+    """Everything needed to draw any frame of a render, in this or another process (picklable).
+
+    Attributes:
+        drawn: The case whose model draws every panel (the braced one; see the module docstring).
+        runs: The recorded runs, one per panel (only :data:`DRAWN_SERIES` kept).
+        camera: A camera id of the drawn model, or the free camera.
+        quality: The preset.
+        width: Panel width [px].
+        height: Height [px].
+    """
+
+    drawn: Case
+    runs: tuple[Recording, ...]
+    camera: int | Framing
+    quality: Quality
+    width: int
+    height: int
+
+
+class _Painter:
+    """Every panel of a frame side by side, one Renderer per panel (each needs frames in increasing
+    order: the hand's trail is replayed up to each frame's sample)."""
+
+    def __init__(self, spec: _DrawSpec, stack: contextlib.ExitStack, *, arm: Arm | None = None) -> None:
+        arm = build_model(spec.drawn) if arm is None else arm
+        w, h = spec.width, spec.height
+        mjcompat.prepare_offscreen(arm.model, width=w, height=h, samples=spec.quality.samples)
+        self.replays = [
+            _Replay(arm, run, stack.enter_context(mujoco.Renderer(arm.model, h, w, font_scale=TEXT_FONT)),
+                    camera=spec.camera, quality=spec.quality)
+            for run in spec.runs
+        ]
+        self.width = w
+        self.frame = np.empty((h, w * len(spec.runs), 3), np.uint8)
+        self._panel = np.empty((h, w, 3), np.uint8)
+
+    def draw(self, ks: Sequence[int]) -> tuple[np.ndarray, list[np.ndarray]]:
+        """The frame showing sample ``ks[i]`` in panel i (a buffer reused by the next call), and the
+        normal forces its arrows draw, per panel (p,) [N]."""
+        forces = []
+        w = self.width
+        for i, (rep, k) in enumerate(zip(self.replays, ks, strict=True)):
+            forces.append(rep.draw(int(k), self._panel).normal_force_N)
+            self.frame[:, i * w:(i + 1) * w] = self._panel
+        return self.frame, forces
+
+
+#: This worker process's painter (:func:`_worker_start`).
+_WORKER: dict[str, _Painter] = {}
+
+
+def _worker_start(spec: _DrawSpec, backend: str) -> None:
+    # Ctrl-C reaches the whole process group; the parent stops the workers (one message, not one per process).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    mjcompat.use_gl_backend(backend)
+    _WORKER["painter"] = _Painter(spec, contextlib.ExitStack())
+
+
+def _worker_draw(ks: tuple[int, ...]) -> tuple[np.ndarray, list[np.ndarray]]:
+    frame, forces = _WORKER["painter"].draw(ks)
+    return frame.copy(), forces
+
+
+def _draw_frames(spec: _DrawSpec, arm: Arm, samples: list[np.ndarray], *, workers: int, backend: str,
+                 stack: contextlib.ExitStack) -> Iterator[tuple[np.ndarray, list[np.ndarray]]]:
+    """Each frame in order, drawn here (``workers`` 1) or by that many processes, each with its own
+    OpenGL context, while this process encodes."""
+    jobs = list(zip(*(k.tolist() for k in samples), strict=True))
+    if workers == 1:
+        painter = _Painter(spec, stack, arm=arm)
+        return (painter.draw(ks) for ks in jobs)
+    import multiprocessing
+
+    # Spawned, not forked: a fresh interpreter per worker, no GL state inherited.
+    pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(
+        workers, initializer=_worker_start, initargs=(spec, backend)))
+    return pool.imap(_worker_draw, jobs, chunksize=WORKER_CHUNK_FRAMES)
+
+
+def draw_workers(frames: int) -> int:
+    """Processes that draw a clip of ``frames`` frames: one per CPU for clips of at least
+    :data:`MIN_PARALLEL_FRAMES` (a worker's start-up, about half a second, pays off), else 1."""
+    return max(1, os.cpu_count() or 1) if frames >= MIN_PARALLEL_FRAMES else 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -349,12 +526,14 @@ class RenderReport:
         quality: The quality preset used.
         camera: The MJCF camera's name, or :data:`AUTO_CAMERA`.
         framing: The free camera when ``camera`` is automatic, else None.
-        results: The simulated runs, one per panel (braced first with ``compare``).
-        frame_times_s: (frames,) time shown by each frame [s].
+        results: The recorded runs, one per panel (braced first with ``compare``).
+        frame_times_s: (frames,) time of each frame, j / fps [s].
+        samples: Per panel, (frames,) index of the recorded sample each frame shows.
         normal_force_N: Per panel, (frames, p) normal force drawn by each frame's arrows [N]
             (p = 0 for a free run).
-        simulate_s: Wall time of the simulations [s].
+        simulate_s: Wall time of the simulations, or of loading the saved run [s].
         render_s: Wall time of drawing and encoding the frames [s].
+        workers: Processes that drew the frames (1: this one).
     """
 
     path: Path
@@ -366,11 +545,13 @@ class RenderReport:
     quality: Quality
     camera: str
     framing: Framing | None
-    results: tuple[Result, ...]
+    results: tuple[Recording, ...]
     frame_times_s: np.ndarray
+    samples: tuple[np.ndarray, ...]
     normal_force_N: tuple[np.ndarray, ...]
     simulate_s: float
     render_s: float
+    workers: int
 
 
 def _check_size(name: str, value: int) -> int:
@@ -380,7 +561,8 @@ def _check_size(name: str, value: int) -> int:
     return value
 
 
-def _check_options(*, out: Path, fps: float, width: int, height: int, quality: str) -> None:
+def _check_options(*, out: Path, fps: float, width: int, height: int, quality: str,
+                   frames_dir: Path | None) -> None:
     if out.suffix.lower() != ".mp4":
         raise RenderError(f"the video is H.264 MP4: give --out a .mp4 name, got {str(out)!r}")
     if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
@@ -389,6 +571,29 @@ def _check_options(*, out: Path, fps: float, width: int, height: int, quality: s
     _check_size("height", height)
     if quality not in QUALITY_CHOICES:
         raise RenderError(f"unknown quality {quality!r}; valid: {', '.join(QUALITY_CHOICES)}")
+    if frames_dir is not None and frames_dir.is_dir() and any(frames_dir.iterdir()):
+        raise RenderError(f"--frames {str(frames_dir)!r} is not empty (its files would mix with this render's); "
+                          "give an empty or new folder")
+    if frames_dir is not None and frames_dir.exists() and not frames_dir.is_dir():
+        raise RenderError(f"--frames {str(frames_dir)!r} is a file, not a folder")
+
+
+@contextlib.contextmanager
+def _video_writer(path: Path, *, shape: tuple[int, int], fps: float) -> Iterator:
+    """mediapy's H.264 writer; when the body raises (Ctrl-C also stops the ffmpeg child in the
+    terminal's process group), the writer is closed quietly and the body's exception goes on alone,
+    not chained to the writer's complaint about the dead encoder."""
+    import mediapy
+
+    writer = mediapy.VideoWriter(path, shape=shape, fps=fps, codec="h264", qp=VIDEO_QP, ffmpeg_args=FFMPEG_ARGS)
+    writer.__enter__()
+    try:
+        yield writer
+    except BaseException:
+        with contextlib.suppress(Exception):
+            writer.close()
+        raise
+    writer.close()
 
 
 def _write_png(path: Path, image: np.ndarray) -> None:
@@ -398,10 +603,19 @@ def _write_png(path: Path, image: np.ndarray) -> None:
         mediapy.write_image(tmp, image, fmt="png")
 
 
+def _mkdirs(folders: list[Path]) -> None:
+    for folder in folders:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RenderError(f"cannot create the folder {str(folder)!r}: {exc.strerror}; choose another") from None
+
+
 def render(
     case: Case | None = None,
     *,
     out: str | os.PathLike[str],
+    source: str | os.PathLike[str] | None = None,
     fps: float = 30.0,
     width: int = 640,
     height: int = 480,
@@ -409,84 +623,96 @@ def render(
     compare: bool = False,
     frames_dir: str | os.PathLike[str] | None = None,
     quality: str = "auto",
+    workers: int | None = None,
 ) -> RenderReport:
-    """Simulate ``case`` and write its video.
+    """Simulate ``case`` (or load the run saved in ``source``) and write its video.
 
     Args:
         case: What to run (default: the paper's braced case); its duration is the clip's.
         out: The ``.mp4`` to write (atomically: a reader never sees a partial file).
+        source: A folder written by ``bracemj simulate --out`` (:func:`load_run`): draw that run
+            instead of simulating; ``case`` must then be None.
         fps: Frame rate [1/s]; frames show t = j / fps, j = 0 .. frame_count - 1.
         width: Width of one panel [px], even.
         height: Height [px], even.
-        camera: A camera of the case's MJCF, :data:`AUTO_CAMERA` (frame the arm and the circle),
-            or None: :data:`DEFAULT_CAMERA` if the MJCF has it, else automatic.
+        camera: A camera of the case's MJCF, or :data:`AUTO_CAMERA` or None (frame the arm over the
+            whole run and the circle).
         compare: Two panels side by side, the case braced (left) and free (right), on one time
             base; the video is then ``2 * width`` wide.
-        frames_dir: Also write every frame as ``frame_00000.png``, ... into this folder.
+        frames_dir: Also write every frame as ``frame_00000.png``, ... into this folder, which
+            must be empty or new.
         quality: A key of :data:`QUALITIES` or ``auto``.
+        workers: Processes drawing the frames, each with its own OpenGL context, while this one
+            encodes (None: :func:`draw_workers`; 1: draw here). The pictures are the same.
 
     Returns:
         The :class:`RenderReport`.
 
     Raises:
-        RenderError: Bad option, unknown camera, ``compare`` for a case without braces
-            (nothing is simulated or written), or no working OpenGL.
+        RenderError: Bad option, non-empty ``frames_dir``, unknown camera, ``compare`` for a case
+            without braces or with ``source``, an unreadable ``source`` (nothing is simulated or
+            written), or no working OpenGL.
         CaseError, ModelError: The case's model cannot be built.
         SimulationDiverged: A run diverged.
     """
-    import mediapy
-
-    case = paper_case() if case is None else case
     out = Path(out)
-    _check_options(out=out, fps=fps, width=width, height=height, quality=quality)
+    frames_dir = None if frames_dir is None else Path(frames_dir)
+    _check_options(out=out, fps=fps, width=width, height=height, quality=quality, frames_dir=frames_dir)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise RenderError(f"workers must be a whole number >= 1, got {workers!r}")
+    load_s = 0.0
+    if source is not None:
+        if case is not None:
+            raise RenderError("give either a case or a saved run (--from), not both")
+        if compare:
+            raise RenderError("--compare simulates the case braced and free; --from draws one saved run")
+        t0 = time.perf_counter()
+        loaded = load_run(source)
+        load_s = time.perf_counter() - t0
+        case = loaded.case
+    case = paper_case() if case is None else case
     if compare and not case.braces:
         raise RenderError(f"--compare shows the case braced and free, but case {case.name!r} has no braces")
     cases = [case.replace(braced=True), case.replace(braced=False)] if compare else [case]
     arms = [build_model(c) for c in cases]
-    drawn = arms[0] if cases[0].braced or not case.braces else build_model(case.replace(braced=True))
+    drawn_case = cases[0] if cases[0].braced or not case.braces else case.replace(braced=True)
+    drawn = arms[0] if drawn_case is cases[0] else build_model(drawn_case)
     cam = resolve_camera(drawn, camera)
-    folders = [out.parent] + ([] if frames_dir is None else [Path(frames_dir)])
-    for folder in folders:
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise RenderError(f"cannot create the folder {str(folder)!r}: {exc.strerror}; choose another") from None
+    _mkdirs([out.parent] + ([] if frames_dir is None else [frames_dir]))
     backend = gl_backend()
     preset = resolve_quality(quality, backend)
     configure_ffmpeg()
 
     t0 = time.perf_counter()
-    results = [simulate(c, arm=arm) for c, arm in zip(cases, arms, strict=True)]
+    if source is None:
+        runs = [Recording(r.case, r.series) for r in (simulate(c, arm=arm) for c, arm in zip(cases, arms, strict=True))]
+    else:
+        runs = [loaded]
     t1 = time.perf_counter()
 
     n = frame_count(case.duration_s, fps)
     times = np.arange(n) / fps
-    # Frame j shows recorded step round(t_j / h) (the last step at most).
-    steps = np.minimum(np.round(times / case.timestep_s).astype(int), case.steps - 1)
-    framing = None if cam is not None else _framing(drawn, case, results, steps, aspect=width / height)
-    forces = [np.zeros((n, res.series["normal_force_N"].shape[1])) for res in results]
-    frame = np.empty((height, width * len(results), 3), np.uint8)
-    panels = [np.empty((height, width, 3), np.uint8) for _ in results]
-    mjcompat.prepare_offscreen(drawn.model, width=width, height=height, samples=preset.samples)
+    samples = [frame_samples(run.series["t_s"], times) for run in runs]
+    framing = None if cam is not None else _framing(drawn, case, runs, samples, aspect=width / height)
+    forces = [np.zeros((n, run.series["normal_force_N"].shape[1])) for run in runs]
+    spec = _DrawSpec(drawn=drawn_case,
+                     runs=tuple(Recording(r.case, {k: r.series[k] for k in DRAWN_SERIES}) for r in runs),
+                     camera=framing if cam is None else cam, quality=preset, width=width, height=height)
+    workers = draw_workers(n) if workers is None else workers
     with contextlib.ExitStack() as stack:
-        replays = [
-            _Replay(drawn, res, stack.enter_context(mujoco.Renderer(drawn.model, height, width, font_scale=TEXT_FONT)),
-                    camera=framing if cam is None else cam, quality=preset)
-            for res in results
-        ]
         tmp = stack.enter_context(atomic_path(out))
-        writer = stack.enter_context(mediapy.VideoWriter(tmp, shape=(height, width * len(results)), fps=fps,
-                                                         codec="h264", qp=VIDEO_QP, ffmpeg_args=FFMPEG_ARGS))
-        for j, k in enumerate(steps):
-            for i, (rep, panel) in enumerate(zip(replays, panels, strict=True)):
-                forces[i][j] = rep.draw(int(k), panel).normal_force_N
-                frame[:, i * width:(i + 1) * width] = panel
+        writer = stack.enter_context(_video_writer(tmp, shape=(height, width * len(runs)), fps=fps))
+        frames = _draw_frames(spec, drawn, samples, workers=workers, backend=backend.name, stack=stack)
+        for j, (frame, drawn_forces) in enumerate(frames):
+            for i, f in enumerate(drawn_forces):
+                forces[i][j] = f
             writer.add_image(frame)
             if frames_dir is not None:
-                _write_png(folders[1] / f"frame_{j:05d}.png", frame)
+                _write_png(frames_dir / f"frame_{j:05d}.png", frame)
     t2 = time.perf_counter()
     return RenderReport(
-        path=out, frames=n, width=width * len(results), height=height, fps=fps, backend=backend, quality=preset,
-        camera=AUTO_CAMERA if cam is None else camera_names(drawn)[cam], framing=framing, results=tuple(results),
-        frame_times_s=times, normal_force_N=tuple(forces), simulate_s=t1 - t0, render_s=t2 - t1,
+        path=out, frames=n, width=width * len(runs), height=height, fps=fps, backend=backend, quality=preset,
+        camera=AUTO_CAMERA if cam is None else camera_names(drawn)[cam], framing=framing, results=tuple(runs),
+        frame_times_s=times, samples=tuple(samples), normal_force_N=tuple(forces), simulate_s=load_s + t1 - t0,
+        render_s=t2 - t1, workers=workers,
     )

@@ -19,7 +19,7 @@ from bracemj.case import SETTLE_TIME_S, Case, paper_case
 from bracemj.errors import ContactLostWarning, SimulationDiverged
 from bracemj.loop import ClosedLoop
 from bracemj.model import Arm, build_model, check_arm
-from bracemj.summary import RunningSummary, RunSummary, motor_constants
+from bracemj.summary import RunningSummary, RunSummary, motor_constants, tangential_drift
 
 #: MuJoCo's warning counters are checked every this many steps (a divergence is reported
 #: within this many steps of its time).
@@ -94,9 +94,7 @@ class _Recorder:
             rec["normal"][:count, 0, j] = sens[:, sl.start + 1]
             tangential[:, j] = sens[:, sl.start + 2: sl.start + 4]
         if contact:
-            off = x["brace"][:count] - targets
-            tang = off - np.sum(off * target_normals, axis=2, keepdims=True) * target_normals
-            rec["drift"][:count, 0] = np.linalg.norm(tang, axis=2)
+            rec["drift"][:count, 0] = tangential_drift(x["brace"][:count], target_m=targets, normal=target_normals)
         e, normal = running.reduce(rec, k0=k0, count=count, motor=motor)
         energy = self.energy_total + np.cumsum(e[:, 0], axis=0)
         self.energy_total = energy[-1].copy()

@@ -35,6 +35,14 @@ def motor_constants(arms: Sequence[Arm]) -> dict[str, np.ndarray]:
     }
 
 
+def tangential_drift(pos_m: np.ndarray, *, target_m: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Distance of brace sites from their targets along the surface, (..., p) [m]: the offset
+    with its component along the target's normal removed."""
+    off = pos_m - target_m
+    tang = off - np.sum(off * normal, axis=-1, keepdims=True) * normal
+    return np.linalg.norm(tang, axis=-1)
+
+
 @dataclasses.dataclass
 class BraceSummary:
     """The figures of one brace.

@@ -6,8 +6,10 @@ keep up, the viewer slows down rather than piling up a backlog). The overlays ar
 (:mod:`bracemj.overlay`), drawn into the viewer's ``user_scn``; the free camera starts framed
 on the arm and the target circle (:func:`bracemj.overlay.frame_points`). Keys: Space pauses
 and resumes, F8 resets to the initial posture, F9 toggles bracing (the braced law and the
-surfaces' collisions, :meth:`bracemj.loop.ClosedLoop.set_braced`). MuJoCo's viewer binds
-every letter key to a visualisation toggle, hence the function keys.
+surfaces' collisions, :meth:`bracemj.loop.ClosedLoop.set_braced`; while free, the surfaces are
+drawn as translucent ghosts, as in the video's free panel). MuJoCo's viewer binds every letter
+key to a visualisation toggle, hence the function keys. The window opens with MuJoCo's side
+panels hidden (Tab and Shift-Tab show them), so the 3-D view has the whole window.
 
 On macOS the passive viewer needs the ``mjpython`` launcher: ``mjpython -m bracemj view``.
 """
@@ -32,6 +34,7 @@ from bracemj.errors import BracemjError
 from bracemj.loop import ClosedLoop
 from bracemj.model import build_model
 from bracemj.overlay import (
+    GHOST_ALPHA,
     TRAIL_SPACING_S,
     Framing,
     OverlayState,
@@ -77,7 +80,7 @@ class LiveRun:
     """The closed loop with the running energy and the overlay state, one step at a time.
 
     The model always has the case's surfaces, so bracing can be toggled live; a free case
-    starts with their collisions off. The model is this run's own (compiled here), so the
+    starts with their collisions off and drawn as ghosts. The model is this run's own (compiled here), so the
     toggle never reaches another run's model.
 
     Args:
@@ -89,7 +92,14 @@ class LiveRun:
         arm = build_model(braced_case)
         self.case = case
         self.loop = ClosedLoop(arm, braced_case)
-        self.loop.set_braced(case.braced)
+        m = arm.model
+        self._surfaces = [b.surface_geom for b in arm.braces]
+        self._surface_rgba = m.geom_rgba[self._surfaces].copy()
+        # A ghost's colour: the material's (which MuJoCo draws while the geom's rgba is the default), translucent.
+        matid = m.geom_matid[self._surfaces]
+        self._ghost_rgba = np.where((matid >= 0)[:, None], m.mat_rgba[np.maximum(matid, 0)], self._surface_rgba)
+        self._ghost_rgba[:, 3] = GHOST_ALPHA
+        self._set_braced(case.braced)
         self.circle_m = circle_points(case.trajectory)
         self.trail = Trail(window_s=case.trajectory.period_s, spacing_s=TRAIL_SPACING_S)
         self.energy_J = 0.0
@@ -128,7 +138,11 @@ class LiveRun:
     def toggle_bracing(self) -> None:
         """Switch between the braced law (surfaces on) and the free arm (surfaces' collisions off);
         nothing happens for a case without braces."""
-        self.loop.set_braced(not self.braced)
+        self._set_braced(not self.braced)
+
+    def _set_braced(self, braced: bool) -> None:
+        self.loop.set_braced(braced)
+        self.loop.arm.model.geom_rgba[self._surfaces] = self._surface_rgba if braced else self._ghost_rgba
 
     def framing(self) -> Framing:
         """A free camera on the arm at its current posture and the target circle."""
@@ -219,6 +233,8 @@ def view(case: Case | None = None, *, wall_time_s: float | None = None) -> ViewS
             if "mjpython" not in str(exc):
                 raise
             raise ViewerError("on macOS the viewer needs the mjpython launcher: 'mjpython -m bracemj view'") from None
+        with handle.lock():
+            mjcompat.hide_viewer_panels(handle)
         run.framing().apply(handle.cam)
         opened = anchor_wall = time.perf_counter()
         anchor_sim = d.time

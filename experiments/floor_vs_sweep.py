@@ -183,10 +183,11 @@ def plot(c: dict, path: Path) -> None:
         reach = np.asarray(c[name]["reachable"])                     # where the circle is out of reach: not drawn
         e = np.where(reach, np.asarray(c[name]["energy_J"], dtype=float), np.nan) / 1e3
         ok = np.asarray([s == "ok" for s in c[name]["status"]])
+        lost = ~ok & reach
         marker = "s" if name == STIFF else "o"
         ax.plot(y[ok], e[ok], marker, ms=4 if name == STIFF else 6, color=colour, label=name)
-        if (~ok).any():
-            ax.plot(y[~ok], e[~ok], marker, mfc="none", color=colour, label=f"{name}, contact lost after 3 s")
+        if lost.any():
+            ax.plot(y[lost], e[lost], marker, mfc="none", color=colour, label=f"{name}, contact lost after 3 s")
     ax.set_xlabel("bracing position y_d2 [m]")
     ax.set_ylabel("E*_sum (3 s to 30 s) [kJ]")
     title = f"centre {c['centre']} ({CENTRES[c['centre']]:g}, 0.5) m, hand load {c['load_kg']:g} kg"

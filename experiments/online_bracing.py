@@ -114,7 +114,8 @@ def figures(runs: dict[str, OnlineResult], *, path: Path, title: str, optimum: d
         for ax in axes:
             ax.axvline(switch_s, color="r", lw=0.6)
     axes[0].set(ylabel="brace y [m]", title=title)
-    axes[1].set(ylabel="load estimate [kg]")
+    top = max(float(np.max(some.series["load_kg"])), 0.5)
+    axes[1].set(ylabel="load estimate [kg]", ylim=(-0.1 * top, 1.15 * top))
     axes[2].set(ylabel="energy per period [J]", xlabel="t [s]", yscale="log")
     for ax in axes:
         ax.legend(fontsize=8, loc="best")

@@ -164,6 +164,7 @@ def test_retarget_equals_a_controller_built_for_the_new_target():
 
 # --- the runner and the look-ahead ------------------------------------------------------------
 
+@pytest.mark.filterwarnings("ignore::bracemj.errors.ContactLostWarning")
 def test_fixed_runner_equals_simulate():
     """No optimizer, no schedule: the runner's plant is simulate()'s (another code path)."""
     case = _case(0.45, duration_s=3.5, period_s=0.5)

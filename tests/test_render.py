@@ -1,19 +1,21 @@
 """Offscreen video: frame count, size, content, motion, the force arrows, cameras, errors.
 
-Clips: the paper's case braced vs free (``--compare``, the scene's ``side`` camera), the
-six-link arm braced at elbow and wrist (its scene's ``side`` camera) and a user's 5-link arm
-in the x-z plane (``tests/data/user_arm.xml``: no cameras, so framed automatically). Pixels
-are checked against where MuJoCo's own camera model (``mjv_updateScene``) projects the
-recorded sites, never against the renderer's framing arithmetic.
+Clips: the paper's case braced vs free (``--compare``, framed automatically), the six-link arm
+braced at elbow and wrist (its scene's ``side`` camera) and a user's 5-link arm in the x-z plane
+(``tests/data/user_arm.xml``: no cameras). Pixels are checked against where MuJoCo's own camera
+model (``mjv_updateScene``) projects the recorded sites, never against the renderer's framing
+arithmetic. A saved run (``bracemj simulate --out``) rendered with ``--from`` is checked
+against a direct render, pixel by pixel.
 """
 
 from __future__ import annotations
 
 import ctypes.util
-import math
 import os
+import signal
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -40,7 +42,7 @@ from bracemj.render import (
 from bracemj.surfaces import Plane
 
 # One short compare clip, checked frame by frame. 320 x 240 panels keep it fast; the
-# quality is fixed to "low" (black background, no skybox) so that colours are predictable.
+# quality is fixed to "low" (flat light backdrop, no skybox) so that colours are predictable.
 DURATION_S, FPS, W, H = 1.0, 30.0, 320, 240
 #: Frame rate of the six-link and user-arm clips [1/s] (10 frames of 1 s).
 FPS_ARMS = 10.0
@@ -133,7 +135,7 @@ def clip(backend, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def six_clip(backend, tmp_path_factory):
-    return _render_with_stills(six_link_case(), tmp_path_factory.mktemp("six"), fps=FPS_ARMS)
+    return _render_with_stills(six_link_case(), tmp_path_factory.mktemp("six"), fps=FPS_ARMS, camera="side")
 
 
 @pytest.fixture(scope="module")
@@ -180,19 +182,14 @@ class _Projector:
         return self.focal_px / float((np.asarray(point_m) - self.pos) @ self.forward)
 
 
-def _px_per_m(depth_m: float) -> float:
-    """Pixels per metre of the paper scene's side camera at ``depth_m`` along its view axis."""
-    cam = build_model(paper_case()).model.camera("side")
-    return (H / 2) / (depth_m * math.tan(math.radians(float(cam.fovy[0])) / 2))
-
-
 def _red(img: np.ndarray) -> np.ndarray:
     r, g, b = (img[..., i].astype(int) for i in range(3))
     return (r > 150) & (g < 70) & (b < 70)
 
 
 def _blue(img: np.ndarray) -> np.ndarray:
-    """The paper links' pixels (rgb 0.35, 0.45, 0.6 under lighting); nothing else in a "low" frame is blue."""
+    """The paper links' pixels (rgb 0.35, 0.45, 0.6 under lighting); nothing else in a "low" frame is
+    blue (the backdrop, 0.9 0.92 0.95, is within 13 levels of grey)."""
     r, g, b = (img[..., i].astype(int) for i in range(3))
     return (b > r + 20) & (b > g + 10) & (b > 60)
 
@@ -213,15 +210,15 @@ def _link_rgba(case: Case) -> np.ndarray:
     return m.geom_rgba[int(np.flatnonzero(m.geom_bodyid == body)[0])]
 
 
-def _check_arrows(report, stills: np.ndarray, *, panel: int = 0) -> int:
+def _check_arrows(report, stills: np.ndarray, *, panel: int = 0, width: int = W, height: int = H) -> int:
     """Check every frame's arrows: red only in the windows of the braces' arrows, enough of it
     in each drawn arrow's window; returns how many (frame, brace) arrows were checked."""
     res = report.results[panel]
-    proj = _Projector(report)
-    k = np.round(report.frame_times_s / res.case.timestep_s).astype(int)
+    proj = _Projector(report, width=width, height=height)
+    k = report.samples[panel]
     checked = 0
     for j, still in enumerate(stills):
-        red = _red(still[:, panel * W:(panel + 1) * W])
+        red = _red(still[:, panel * width:(panel + 1) * width])
         proj.set_q(res.series["q_rad"][k[j]])
         outside = red.copy()
         for i, brace in enumerate(res.case.active_braces):
@@ -255,7 +252,7 @@ def test_video_reads_back_with_duration_times_fps_frames_of_the_requested_size(c
     assert video.shape == (30, H, 2 * W, 3)
     assert video.dtype == np.uint8
     assert report.path.read_bytes()[4:8] == b"ftyp"  # an MP4 container
-    assert report.camera == "side" and report.framing is None  # the scene's own camera
+    assert report.camera == AUTO_CAMERA and report.framing is not None  # the default: framed automatically
 
 
 def test_every_frame_is_not_blank(clip):
@@ -266,14 +263,16 @@ def test_every_frame_is_not_blank(clip):
 
 def test_the_arm_moves_between_frames(clip):
     report, _, stills = clip
-    px = _px_per_m(2.6)  # the arm's plane x = 0 is 2.6 m in front of the side camera
-    hand = report.results[0].series["hand_m"]
-    h = report.results[0].case.timestep_s
+    proj = _Projector(report)
+    res = report.results[0]
+    hand = res.series["hand_m"]
+    h = res.case.timestep_s
     step = 3  # frames
     checked = 0
     for j in range(0, report.frames - step):
         k0, k1 = (round(report.frame_times_s[i] / h) for i in (j, j + step))
-        moved_px = np.hypot(*(hand[k1, 1:] - hand[k0, 1:])) * px  # the camera looks along -x
+        proj.set_q(res.series["q_rad"][k0])
+        moved_px = float(np.hypot(*(proj(hand[k1]) - proj(hand[k0]))[0]))
         if moved_px < 3.0:
             continue
         a, b = (_blue(s[TEXT_ROWS:, :W]) for s in (stills[j], stills[j + step]))
@@ -294,7 +293,9 @@ def test_decoded_frames_change_where_the_arm_moves(clip):
 
 def test_force_arrow_present_when_braced_and_absent_when_free(clip):
     report, _, stills = clip
-    px = _px_per_m(2.6)
+    proj = _Projector(report)
+    res = report.results[0]
+    k = np.round(report.frame_times_s / res.case.timestep_s).astype(int)
     braced, free = report.normal_force_N
     assert free.shape == (report.frames, 0)  # the free run has no brace, so no arrow
     for j, still in enumerate(stills):
@@ -306,6 +307,9 @@ def test_force_arrow_present_when_braced_and_absent_when_free(clip):
             continue
         # Projected area of the arrow ~ its length f * scale times its diameter 2 r; the head
         # tapers (less) and overhangs the shaft (more), shading darkens a rim: within 0.5x-1.5x.
+        # The arrow stands on the table, seen from the side: its length is not foreshortened much.
+        proj.set_q(res.series["q_rad"][k[j]])
+        px = proj.px_per_m(res.series["brace_m"][k[j], 0])
         expected = f * overlay.FORCE_ARROW_M_PER_N * 2 * overlay.FORCE_ARROW_RADIUS_M * px**2
         if f >= 5.0:
             assert 0.5 * expected <= red <= 1.5 * expected, (
@@ -321,11 +325,17 @@ def test_free_panel_shows_the_table_as_a_ghost(clip):
     r, g, b = braced[..., 0], braced[..., 1], braced[..., 2]
     table = (r > 120) & (r > b + 30) & (g > b)  # the wood (rgb ~0.7 0.58 0.44) in the braced panel
     assert np.count_nonzero(table) > W * H // 10
-    # Over the black background MuJoCo blends a translucent plane's two faces, each with
-    # opacity alpha: 1 - (1 - alpha)^2 of the opaque colour (0.51 for alpha 0.3); 8-bit levels
-    # of ~180 quantize the ratio to 0.006, the median skips the free arm's pixels.
-    ratio = np.median(free[..., 0][table] / r[table])
-    assert ratio == pytest.approx(1.0 - (1.0 - render_module.GHOST_ALPHA) ** 2, abs=0.02)
+    # The backdrop's level B: the free panel's top row below the text (no table there).
+    backdrop = np.median(free[TEXT_ROWS, :, 0])
+    assert backdrop > 200  # a light background
+    # Over the backdrop MuJoCo blends a translucent plane's two faces, each with opacity a:
+    # a T + (1 - a) (a T + (1 - a) B) = (1 - (1 - a)^2) T + (1 - a)^2 B; 8-bit levels of ~200
+    # quantize the ratio to 0.005, the median skips the free arm's pixels.
+    a = render_module.GHOST_ALPHA
+    expected = (1.0 - (1.0 - a) ** 2) * r[table] + (1.0 - a) ** 2 * backdrop
+    assert np.median(free[..., 0][table] / expected) == pytest.approx(1.0, abs=0.02)
+    # ... unlike an opaque table (ratio 1 to the braced panel's T, which is darker than B).
+    assert np.median(free[..., 0][table] / r[table]) > 1.05
 
 
 def test_report_matches_the_simulation(clip):
@@ -505,7 +515,115 @@ def test_cli_render_writes_the_video(backend, tmp_path):
     out = tmp_path / "arm.mp4"
     done = _cli(["render", "--duration", "0.2", "--width", "160", "--height", "120", "--out", str(out)])
     assert done.returncode == 0, done.stderr
-    assert "6 frames, 160x120" in done.stdout and "camera side" in done.stdout
+    assert "6 frames, 160x120" in done.stdout and "camera auto" in done.stdout
     configure_ffmpeg()
     assert mediapy.read_video(out).shape == (6, 120, 160, 3)
     assert [p.name for p in tmp_path.iterdir()] == ["arm.mp4"]  # no temporary file left behind
+
+
+# --- a saved run: --from DIR -------------------------------------------------------------------------
+
+#: The saved-run clips: 1 s at 10 fps, 160 x 120 (10 small frames each).
+FROM_FPS, FROM_W, FROM_H = 10.0, 160, 120
+
+
+def _stills(folder: Path, count: int) -> np.ndarray:
+    return np.stack([mediapy.read_image(folder / f"frame_{j:05d}.png") for j in range(count)])
+
+
+def _render_small(tmp: Path, name: str, **options):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ContactLostWarning)
+        report = render(out=tmp / f"{name}.mp4", fps=FROM_FPS, width=FROM_W, height=FROM_H, quality="low",
+                        frames_dir=tmp / name, **options)
+    return report, _stills(tmp / name, report.frames)
+
+
+@pytest.fixture(scope="module")
+def saved(backend, tmp_path_factory):
+    """The paper's case for 1 s, saved as 'bracemj simulate --out' does, and its direct render."""
+    tmp = tmp_path_factory.mktemp("saved")
+    case = paper_case().replace(duration_s=DURATION_S)
+    done = _cli(["simulate", "--duration", str(DURATION_S), "--out", str(tmp / "run")])
+    assert done.returncode == 0, done.stderr
+    return tmp, case, _render_small(tmp, "direct", case=case)
+
+
+def test_render_from_a_saved_run_equals_the_direct_render(saved):
+    tmp, case, (direct, direct_stills) = saved
+    report, stills = _render_small(tmp, "loaded", source=tmp / "run")
+    assert report.results[0].case.to_dict() == case.to_dict()
+    assert report.frames == direct.frames == round(DURATION_S * FROM_FPS)
+    # The same recorded states (the saved float64 arrays are the simulated ones, bit for bit), the
+    # same drawing: identical pixels.
+    np.testing.assert_array_equal(stills, direct_stills)
+    np.testing.assert_array_equal(report.normal_force_N[0], direct.normal_force_N[0])
+
+
+def test_render_from_a_run_recorded_every_kth_step_shows_the_nearest_samples(backend, tmp_path):
+    every = 7  # steps; 7 ms between samples, frames every 100 ms
+    done = _cli(["simulate", "--duration", "1", "--record-every", str(every), "--out", str(tmp_path / "run")])
+    assert done.returncode == 0, done.stderr
+    report, _ = _render_small(tmp_path, "clip", source=tmp_path / "run")
+    run = report.results[0]
+    t = run.series["t_s"]
+    np.testing.assert_allclose(np.diff(t), every * run.case.timestep_s, rtol=1e-9)
+    # Nearest sample by brute force over every (frame, sample) pair.
+    nearest = np.argmin(np.abs(report.frame_times_s[:, None] - t[None, :]), axis=1)
+    np.testing.assert_array_equal(report.samples[0], nearest)
+    assert np.abs(t[nearest] - report.frame_times_s).max() <= every * run.case.timestep_s / 2 + 1e-12
+    np.testing.assert_array_equal(report.normal_force_N[0], run.series["normal_force_N"][nearest])
+
+
+def test_the_arrows_stand_where_the_recorded_brace_is(saved):
+    """A moved brace (as an online run records it): the arrows follow the recorded ``brace_m``,
+    not the model's site, so ``bracemj render --from`` shows the move."""
+    tmp, _, _ = saved
+    moved = tmp / "moved"
+    moved.mkdir()
+    (moved / "summary.json").write_bytes((tmp / "run" / "summary.json").read_bytes())
+    with np.load(tmp / "run" / "timeseries.npz") as npz:
+        series = {name: npz[name] for name in npz.files}
+    shift_m = 0.25  # along the table (+y), away from every link at the elbow
+    series["brace_m"] = series["brace_m"] + np.array([0.0, shift_m, 0.0])
+    np.savez(moved / "timeseries.npz", **series)
+    report, stills = _render_small(tmp, "moved_clip", source=moved)
+    assert _check_arrows(report, stills, width=FROM_W, height=FROM_H) >= 5
+
+
+def test_from_refuses_case_options_and_a_folder_without_a_run(tmp_path):
+    for args, words in ((["--from", str(tmp_path), "--duration", "2"], "--duration"),
+                        (["--from", str(tmp_path)], "summary.json"),
+                        (["--from", str(tmp_path), "--compare"], "--compare")):
+        done = _cli(["render", "--out", str(tmp_path / "x.mp4"), *args])
+        assert done.returncode == 2, done.stderr
+        assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr and words in done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_frames_into_a_non_empty_folder_is_refused_before_any_work(tmp_path):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "frame_00000.png").write_bytes(b"old")
+    done = _cli(["render", "--duration", "0.1", "--frames", str(frames), "--out", str(tmp_path / "x.mp4")])
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "not empty" in done.stderr and str(frames) in done.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frames"]
+    assert [p.name for p in frames.iterdir()] == ["frame_00000.png"]
+
+
+def test_ctrl_c_during_render_exits_130_with_one_line(backend, tmp_path):
+    out = tmp_path / "x.mp4"
+    # Ctrl-C in a terminal interrupts the whole process group: bracemj and its ffmpeg encoder.
+    proc = subprocess.Popen([sys.executable, "-m", "bracemj", "render", "--duration", "30", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    # Wait until the encoder runs (a child process), i.e. frames are being drawn.
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    while proc.poll() is None and not (children.exists() and children.read_text().split()):
+        time.sleep(0.05)
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err == "bracemj: interrupted\n"
+    assert list(tmp_path.iterdir()) == []  # no partial video, no temporary file

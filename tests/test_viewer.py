@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -61,6 +62,33 @@ def test_reset_and_toggle_bracing():
     np.testing.assert_allclose(run.data.qpos, run.loop.arm.model.key_qpos[0], rtol=0, atol=1e-9)
     run.toggle_bracing()
     assert run.braced and run.loop.arm.model.geom_conaffinity[surface] == collides
+
+
+def _drawn_rgba(run: LiveRun, geom: int) -> np.ndarray:
+    """The colour MuJoCo's scene gives ``geom`` (material or geom rgba, as mjv_updateScene decides)."""
+    m = run.loop.arm.model
+    scene = mujoco.MjvScene(m, maxgeom=1000)
+    mujoco.mjv_updateScene(m, run.data, mujoco.MjvOption(), None, mujoco.MjvCamera(), mujoco.mjtCatBit.mjCAT_ALL,
+                           scene)
+    return next(np.array(g.rgba) for g in scene.geoms[:scene.ngeom]
+                if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid == geom)
+
+
+def test_free_surfaces_are_drawn_as_ghosts():
+    from bracemj.overlay import GHOST_ALPHA
+
+    case = paper_case()
+    run = LiveRun(case)
+    surface = run.loop.arm.braces[0].surface_geom
+    braced = _drawn_rgba(run, surface)
+    assert braced[3] == 1.0  # the table as the scene file draws it
+    run.toggle_bracing()  # F9: free, the table no longer collides and is drawn translucent, same colour
+    ghost = _drawn_rgba(run, surface)
+    np.testing.assert_allclose(ghost, [*braced[:3], GHOST_ALPHA], rtol=0, atol=1e-7)
+    run.toggle_bracing()
+    np.testing.assert_array_equal(_drawn_rgba(run, surface), braced)
+    free = LiveRun(case.replace(braced=False))
+    np.testing.assert_allclose(_drawn_rgba(free, surface), ghost, rtol=0, atol=1e-7)
 
 
 def test_toggling_one_run_leaves_other_runs_braced():

@@ -4,11 +4,9 @@ JSON; exit 1 on a failed check, 2 on bad input (before anything runs or is writt
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
-from pathlib import Path
 
-from bracemj.cli import add_case_arguments, case_from_args, raise_bad_input
+from bracemj.cli import add_case_arguments, case_from_args, check_out_dir, raise_bad_input
 
 DEFAULT_OUT = "bracemj_out/validate"
 
@@ -32,22 +30,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run_validate)
 
 
-def check_out(path: Path) -> None:
-    """Refuse an output folder that cannot be one or cannot be written, before anything runs.
-
-    Raises:
-        CaseError: ``path`` or an ancestor exists and is not a folder, or the nearest existing
-            folder is not writable.
-    """
-    for parent in (path, *path.parents):
-        if parent.exists():
-            if not parent.is_dir():
-                raise_bad_input(f"--out {path}: {parent} exists and is not a folder")
-            if not os.access(parent, os.W_OK | os.X_OK):
-                raise_bad_input(f"--out {path}: the folder {parent} is not writable")
-            return
-
-
 def _command(args: argparse.Namespace) -> str:
     """The command line that reproduces this run (every option given, defaults included)."""
     parts = ["bracemj", "validate"]
@@ -62,8 +44,7 @@ def _command(args: argparse.Namespace) -> str:
 
 def run_validate(args: argparse.Namespace) -> int:
     """Check the inputs, run the suite, write the report, print one line per failed check and a verdict."""
-    out = Path(args.out)
-    check_out(out)
+    out = check_out_dir(args.out)
     given = [flag for dest, flag in _NOT_TAKEN.items() if getattr(args, dest) is not None]
     if given:
         raise_bad_input(f"validate does not take {', '.join(given)}: each regime sets its own friction and run length "
