@@ -345,16 +345,19 @@ VIEWER_JOIN_TIMEOUT_S = 10.0
 
 
 @contextlib.contextmanager
-def passive_viewer(model: mujoco.MjModel, data: mujoco.MjData, *, key_callback: Callable[[int], None]) -> Iterator:
+def passive_viewer(model: mujoco.MjModel, data: mujoco.MjData, *, key_callback: Callable[[int], None],
+                   show_panels: bool = False) -> Iterator:
     """``mujoco.viewer.launch_passive`` as a context manager that also waits for the viewer's
     thread on exit: in MuJoCo 4.0 ``Handle.close`` only requests the exit, and an interpreter
-    that shuts down while that thread still tears the window down crashes (SIGSEGV)."""
+    that shuts down while that thread still tears the window down crashes (SIGSEGV). The side
+    panels start hidden unless ``show_panels`` (Tab and Shift-Tab show them)."""
     import threading
 
     import mujoco.viewer
 
     before = set(threading.enumerate())
-    handle = mujoco.viewer.launch_passive(model, data, key_callback=key_callback)
+    handle = mujoco.viewer.launch_passive(model, data, key_callback=key_callback, show_left_ui=show_panels,
+                                          show_right_ui=show_panels)
     started = [t for t in threading.enumerate() if t not in before]
     try:
         yield handle
@@ -362,13 +365,3 @@ def passive_viewer(model: mujoco.MjModel, data: mujoco.MjData, *, key_callback: 
         handle.close()
         for thread in started:
             thread.join(VIEWER_JOIN_TIMEOUT_S)
-
-
-def hide_viewer_panels(handle) -> None:
-    """Hide a passive viewer's left and right UI panels (what ``launch_passive(...,
-    show_left_ui=False, show_right_ui=False)`` does at start; MuJoCo 3.x-4.0 keep the flags on the
-    handle's private ``_Simulate`` object). The user can still show them (Tab, Shift-Tab)."""
-    sim = handle._sim()
-    if sim is not None:
-        sim.ui0_enable = False
-        sim.ui1_enable = False

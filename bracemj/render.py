@@ -481,6 +481,8 @@ _WORKER: dict[str, _Painter] = {}
 def _worker_start(spec: _DrawSpec, backend: str) -> None:
     # Ctrl-C reaches the whole process group; the parent stops the workers (one message, not one per process).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # One rasterizer thread per worker: the workers are the parallelism (Mesa llvmpipe reads this).
+    os.environ["LP_NUM_THREADS"] = "1"
     mjcompat.use_gl_backend(backend)
     _WORKER["painter"] = _Painter(spec, contextlib.ExitStack())
 

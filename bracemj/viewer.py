@@ -233,8 +233,6 @@ def view(case: Case | None = None, *, wall_time_s: float | None = None) -> ViewS
             if "mjpython" not in str(exc):
                 raise
             raise ViewerError("on macOS the viewer needs the mjpython launcher: 'mjpython -m bracemj view'") from None
-        with handle.lock():
-            mjcompat.hide_viewer_panels(handle)
         run.framing().apply(handle.cam)
         opened = anchor_wall = time.perf_counter()
         anchor_sim = d.time

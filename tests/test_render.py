@@ -560,6 +560,15 @@ def test_render_from_a_saved_run_equals_the_direct_render(saved):
     np.testing.assert_array_equal(report.normal_force_N[0], direct.normal_force_N[0])
 
 
+def test_frames_drawn_by_worker_processes_equal_those_drawn_here(saved):
+    tmp, _, (direct, direct_stills) = saved
+    assert direct.workers == 1  # a 10-frame clip is drawn in this process
+    report, stills = _render_small(tmp, "workers", source=tmp / "run", workers=2)
+    assert report.workers == 2
+    np.testing.assert_array_equal(stills, direct_stills)  # each worker replays the trail up to its frames
+    np.testing.assert_array_equal(report.normal_force_N[0], direct.normal_force_N[0])
+
+
 def test_render_from_a_run_recorded_every_kth_step_shows_the_nearest_samples(backend, tmp_path):
     every = 7  # steps; 7 ms between samples, frames every 100 ms
     done = _cli(["simulate", "--duration", "1", "--record-every", str(every), "--out", str(tmp_path / "run")])
