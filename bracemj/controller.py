@@ -290,12 +290,12 @@ def rank(jc: np.ndarray, brace_jac: np.ndarray) -> np.ndarray:
         jc: J_c, (n, p, nv) [m/rad].
         brace_jac: The brace sites' translational Jacobians, (n, p, 3, nv) [m/rad].
     """
-    scale = np.sqrt((brace_jac * brace_jac).sum(axis=(2, 3)).max(axis=1))
+    scale_sq = (brace_jac * brace_jac).sum(axis=(2, 3)).max(axis=1)
     if jc.shape[1] == 1:
-        sv = np.sqrt((jc * jc).sum(axis=2))
+        sv_sq = (jc * jc).sum(axis=2)
     else:
-        sv = np.sqrt(np.clip(np.linalg.eigvalsh(np.matmul(jc, np.swapaxes(jc, 1, 2))), 0.0, None))
-    return (sv > RANK_RTOL * scale[:, None]).sum(axis=1)
+        sv_sq = np.clip(np.linalg.eigvalsh(np.matmul(jc, np.swapaxes(jc, 1, 2))), 0.0, None)
+    return (sv_sq > RANK_RTOL**2 * scale_sq[:, None]).sum(axis=1)
 
 
 def eq1_normal_force(command: Command, *, applied_torque_Nm: np.ndarray) -> np.ndarray:
