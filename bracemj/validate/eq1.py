@@ -32,6 +32,7 @@ along the surfaces at 0.03 m/s) against MuJoCo's elliptic cone.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -206,6 +207,15 @@ def _tangent_rows(tr: Trace) -> list[np.ndarray]:
     return [np.arange(s - k, s) for s, k in zip(start[1:], tr.tangent_counts, strict=True)]
 
 
+def _premise_not_met(checks: list[Check], *, prefix: str, why: str) -> list[Check]:
+    """The regime's checks as reported figures: their premise (a contact regime) does not hold
+    in this case, so they decide nothing; the identities (Newton's law in MuJoCo's solution)
+    stay checks."""
+    return [dataclasses.replace(c, tolerance=None, description=f"{c.description} (reported only: {why})")
+            if c.name.startswith(prefix) and c.tolerance is not None and not c.name.endswith("identity_N") else c
+            for c in checks]
+
+
 def sticking(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
     """Sticking braces: the p x p Eq. 1 (K = 0) misses the tangential forces; the form with the
     tangent rows does not."""
@@ -244,6 +254,9 @@ def sticking(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
             ]
         checks.append(_identity("eq1.sticking.tangential.identity_N", "residual - A_2^-1 (J_2 qacc + drift_2)",
                                 (r2 - explained)[w]))
+    if w.any() and np.max(ratio[w]) > STICK_RATIO_TOL:
+        checks = _premise_not_met(checks, prefix="eq1.sticking.", why=f"at mu = {STICK_MU:g} a brace of this case "
+                                  "reaches the friction cone (it slides), so the sticking regime is not reached")
     fig, (ax1, ax2, ax3) = new_figure(rows=3, height=2.6)
     for i, site in enumerate(tr.sites):
         ax1.plot(tr.t_s, tr.fn_N[:, i], label=f"{site}: MuJoCo")
