@@ -174,6 +174,13 @@ def text_line(state: OverlayState) -> str:
     return text
 
 
+def _camera_frame(scene: mujoco.MjvScene) -> tuple[mujoco.MjvGLCamera, np.ndarray, np.ndarray, np.ndarray]:
+    """The scene's camera (the average of its two eyes) and its forward, up and right unit axes."""
+    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+    forward, up = np.asarray(cam.forward, dtype=float), np.asarray(cam.up, dtype=float)
+    return cam, forward, up, np.cross(forward, up)
+
+
 def _next_geom(scene: mujoco.MjvScene) -> mujoco.MjvGeom | None:
     if scene.ngeom >= scene.maxgeom:
         return None
@@ -231,9 +238,7 @@ def add_backdrop(scene: mujoco.MjvScene, *, far_m: float, aspect: float) -> None
     geom = _next_geom(scene)
     if geom is None:
         return
-    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
-    forward, up = np.asarray(cam.forward, dtype=float), np.asarray(cam.up, dtype=float)
-    right = np.cross(forward, up)
+    cam, forward, up, right = _camera_frame(scene)
     depth = BACKDROP_DEPTH_FRACTION * far_m
     half_h = BACKDROP_OVERHANG * depth * cam.frustum_top / cam.frustum_near
     # The box's local z (thin side) along the view axis, local x right, y up.
@@ -275,9 +280,7 @@ def add_text_label(scene: mujoco.MjvScene, *, text: str, aspect: float) -> None:
     geom = _next_geom(scene)
     if geom is None:
         return
-    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
-    forward, up = np.asarray(cam.forward, dtype=float), np.asarray(cam.up, dtype=float)
-    right = np.cross(forward, up)
+    cam, forward, up, right = _camera_frame(scene)
     half_h = LABEL_DISTANCE_M * cam.frustum_top / cam.frustum_near
     pos = (np.asarray(cam.pos, dtype=float) + LABEL_DISTANCE_M * forward + LABEL_UP_FRACTION * half_h * up
            - LABEL_LEFT_FRACTION * half_h * aspect * right)
