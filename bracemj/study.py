@@ -30,6 +30,7 @@ from bracemj.errors import CaseError, ContactLostWarning
 from bracemj.formulation import initial_qpos
 from bracemj.model import Arm, build_model
 from bracemj.simulate import simulate
+from bracemj.summary import RunSummary
 from bracemj.sweep.grid import sweep_status
 
 #: Spacing of the 3 x 3 grid of initial hand positions [m] (project choice, see module doc).
@@ -156,7 +157,7 @@ def initial_values(base: Case | None = None) -> InitialValueStudy:
         error_m=np.stack([r.series["hand_error_m"] for r in results]),
         pair_error_m=pairs,
         statuses=[sweep_status(s) for s in summaries],
-        run_statuses=[s["status"] for s in summaries],
+        run_statuses=[RunSummary.whole_run_status(s) for s in summaries],
     )
 
 

@@ -76,7 +76,13 @@ class BraceSummary:
 
 @dataclasses.dataclass
 class RunSummary:
-    """The figures of one run (every key of ``summary.json``; see ``docs/usage.md``)."""
+    """The figures of one run (every key of ``summary.json``; see ``docs/usage.md``).
+
+    ``status`` is "ok", "contact-lost" (a brace lost its contact at t >= 3 s, inside the E*
+    window of Eq. 32; for a run shorter than 3 s, at any time after contact was made) or
+    "diverged"; ``contact_lost_s`` keeps every lift-off, the start-up transient's included, and
+    :meth:`whole_run_status` says whether there was any.
+    """
 
     status: str
     energy_J: float | None
@@ -109,6 +115,12 @@ class RunSummary:
     def to_dict(self) -> dict[str, Any]:
         """``summary.json``."""
         return dataclasses.asdict(self)
+
+    @staticmethod
+    def whole_run_status(summary: dict[str, Any]) -> str:
+        """"contact-lost" if a brace lifted off at any time after contact was made (the
+        start-up transient included), else the run's ``status``; from a ``to_dict()``."""
+        return "contact-lost" if summary["status"] == "ok" and summary.get("contact_lost_s") else summary["status"]
 
 
 class RunningSummary:
@@ -236,7 +248,10 @@ class RunningSummary:
                     contact_made_s=made, drift_max_m=ok(float(self.drift_max[i, j])),
                 ))
             lost, lost_late, first, made = self._contact(i, self.p, steps) if braced else (None, None, None, None)
-            status = "diverged" if diverged else ("contact-lost" if braced and lost > 0 else "ok")
+            # One rule everywhere: a lift-off counts once the E* window has started (t >= 3 s); one
+            # only in the start-up transient stays in contact_lost_s but leaves the run "ok".
+            lost_counted = lost_late if has_late else lost
+            status = "diverged" if diverged else ("contact-lost" if braced and lost_counted > 0 else "ok")
             means = [b.normal_force_mean_after_3s_N for b in braces]
             mins = [b.normal_force_min_after_3s_N for b in braces]
             out.append(RunSummary(

@@ -55,7 +55,7 @@ def test_exit_code_1_when_a_check_fails(tmp_path, monkeypatch):
     from bracemj.validate import common, suite
 
     bad = common.Section("x", "x", (), (common.Check("x.bad", "always out", 2.0, "-", tolerance=1.0),))
-    monkeypatch.setattr(suite, "run_all", lambda case, *, quick: ([bad], 0.0))
+    monkeypatch.setattr(suite, "run_all", lambda case, *, quick, progress=None: ([bad], 0.0))
     assert main(["validate", "--out", str(tmp_path / "o")]) == 1
     doc = json.loads((tmp_path / "o" / "validation.json").read_text())
     assert doc["failed"] == ["x.bad"]

@@ -42,10 +42,9 @@ STATUSES = ("ok", "contact-lost", "diverged")
 
 
 def sweep_status(summary: Mapping[str, Any]) -> str:
-    """The sweep status (see :data:`STATUSES`) of a run summary (``RunSummary.to_dict()``)."""
-    if summary["status"] == "diverged":
-        return "diverged"
-    return "contact-lost" if summary.get("contact_lost_after_3s_s") else "ok"
+    """The sweep status (see :data:`STATUSES`) of a run summary (``RunSummary.to_dict()``): the
+    run's own ``status``, whose rule is the one of every command (:class:`bracemj.summary.RunSummary`)."""
+    return summary["status"]
 
 
 def parse_values(text: str, *, name: str, max_values: int = MAX_RUNS) -> tuple[float, ...]:

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from bracemj.case import Case
+from bracemj.summary import RunSummary
 from bracemj.sweep.grid import sweep_status
 from bracemj.sweep.paper import GRID_DECIMALS
 
@@ -54,7 +55,7 @@ def csv_row(case: Case, summary: dict[str, Any], *, key: str) -> dict[str, Any]:
         "S_m": round(center[1] - b0.target_m[1], GRID_DECIMALS),
         "force_N": b0.force_N,
         "duration_s": case.duration_s,
-        "run_status": summary["status"],
+        "run_status": RunSummary.whole_run_status(summary),
         **{name: summary[name] for name in _SUMMARY_COLUMNS},
         "cache_key": key,
     }

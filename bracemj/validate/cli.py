@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import sys
 
 from bracemj.cli import add_case_arguments, case_from_args, check_out_dir, raise_bad_input
 
@@ -54,7 +55,8 @@ def run_validate(args: argparse.Namespace) -> int:
     from bracemj.validate import report, suite
 
     sha = build_model(case).xml_sha256  # a model that does not build is bad input: before any run
-    sections, wall = suite.run_all(case, quick=args.quick)
+    sections, wall = suite.run_all(case, quick=args.quick,
+                                   progress=lambda line: print(f"validate: {line}", file=sys.stderr, flush=True))
     doc = report.write(out, sections, case=case, model_sha256=sha, quick=args.quick, wall_s=wall,
                        command=_command(args))
     for name in doc["failed"]:
