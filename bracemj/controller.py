@@ -213,7 +213,8 @@ class PaperController:
         c, s = np.cos(wt), np.sin(wt)
         diff = self._x0 + c * self._xu + s * self._xv - state.site_pos_m.reshape(n, -1) @ self._w_pos
         e = self._kp * diff + self._kd * (c * self._vv - s * self._vu - np.matmul(rows, qv)[..., 0])
-        l = np.matmul(e[:, None, :], rows)[:, 0]
+        l_linear = np.matmul(e[:, None, :], rows)[:, 0]
+        l = l_linear
         target = self._c3 + c * self._u3 + s * self._v3
         dh = diff[:, : self._k_hand]
         err = np.sqrt((dh * dh).sum(axis=1))
@@ -248,7 +249,7 @@ class PaperController:
         a = np.matmul(b, state.bias[:, :, None])[..., 0] - normal_acc
         b_l = np.matmul(b_rows[:, :, :k], e[:, :, None])[..., 0]
         if self._general:
-            b_l = np.matmul(b, (l - np.matmul(e[:, None, :], rows)[:, 0])[:, :, None])[..., 0] + b_l
+            b_l = np.matmul(b, (l - l_linear)[:, :, None])[..., 0] + b_l
         rhs = a - np.matmul(big_a, self.force_N[:, :, None])[..., 0] - b_l
         bbt = np.matmul(b, np.swapaxes(b, 1, 2))
         rank_b = rank(jc, state.site_jac[:, 1:])

@@ -171,6 +171,7 @@ def brace_site_ids(case: Case, arm: Arm) -> list[int]:
     return [arm.hand_site, *(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, b.site) for b in case.braces)]
 
 
+@functools.lru_cache(maxsize=_POSTURE_CACHE_SIZE)
 def reachable_fraction(case: Case, arm: Arm) -> float:
     """The share of the hand's circle within reach of the links beyond the last brace (from
     that brace's target), the condition of the paper's Sec. 4.3 grid [-].
