@@ -13,17 +13,25 @@ TOML (``bracemj cases`` lists the shipped ones).
 
 __version__ = "0.2.0"
 
-from bracemj.case import Brace, Case, Motor, Posture, Trajectory, load_case, paper_case, shipped_cases
-from bracemj.errors import (
-    BracemjError,
-    CaseError,
-    ContactLostWarning,
-    ControllabilityLost,
-    ModelError,
-    SimulationDiverged,
-)
-from bracemj.simulate import Result, simulate
-from bracemj.surfaces import Cylinder, Plane, Sphere
+import importlib
+
+# Exports resolve on first use (PEP 562), so ``bracemj.__main__`` starts before the heavy imports
+# and a Ctrl-C during them exits like one during a run.
+_EXPORTS = {
+    "bracemj.case": ("Brace", "Case", "Motor", "Posture", "Trajectory", "load_case", "paper_case", "shipped_cases"),
+    "bracemj.errors": ("BracemjError", "CaseError", "ContactLostWarning", "ControllabilityLost", "ModelError",
+                       "SimulationDiverged"),
+    "bracemj.simulate": ("Result", "simulate"),
+    "bracemj.surfaces": ("Cylinder", "Plane", "Sphere"),
+}
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+
+
+def __getattr__(name: str) -> object:
+    if name not in _MODULE_OF:
+        raise AttributeError(f"module 'bracemj' has no attribute {name!r}")
+    return getattr(importlib.import_module(_MODULE_OF[name]), name)
+
 
 __all__ = [
     "Brace",

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from bracemj.case import CONTROLLERS
-from bracemj.errors import BracemjError, SimulationDiverged
+from bracemj.errors import EXIT_INTERRUPTED, BracemjError, SimulationDiverged
 
 if TYPE_CHECKING:
     from bracemj.summary import RunSummary
@@ -339,6 +339,14 @@ def _chosen(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argpar
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``bracemj`` console script."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # also while the subcommands' modules are imported
+        sys.stderr.write("bracemj: interrupted\n")
+        return EXIT_INTERRUPTED
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:
@@ -354,9 +362,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # an output or input path the user gave cannot be used
         sys.stderr.write(f"bracemj: error: {exc.strerror or exc}: {exc.filename or ''}\n")
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        sys.stderr.write("bracemj: interrupted\n")
-        return 130
 
 
 if __name__ == "__main__":

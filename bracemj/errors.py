@@ -6,6 +6,8 @@ exit code 2. Messages name the problem and the valid range or the valid names.
 
 from __future__ import annotations
 
+EXIT_INTERRUPTED = 128 + 2  # a shell's exit code for a process ended by SIGINT (Ctrl-C)
+
 
 class BracemjError(Exception):
     """Base class of every error bracemj raises on purpose."""

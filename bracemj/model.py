@@ -175,9 +175,10 @@ def build_spec(case: Case) -> mujoco.MjSpec:
     spec.option.gravity = list(case.gravity_m_per_s2)
     for actuator in list(spec.actuators):
         spec.delete(actuator)
-    arm_bodies = {id(_named("joint", spec, j, key="joints").parent) for j in case.joints}
+    # Spec elements compare by the element they wrap (Python ids of the wrappers are not stable).
+    arm_roots = [_named("joint", spec, j, key="joints").parent for j in case.joints]
     for body in spec.bodies:
-        if id(body) in arm_bodies or any(id(b) in arm_bodies for b in _ancestors(body)):
+        if any(b in arm_roots for b in (body, *_ancestors(body))):
             for geom in body.geoms:
                 geom.contype, geom.conaffinity = 0, 0
     for i, j in enumerate(case.joints):

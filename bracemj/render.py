@@ -33,9 +33,11 @@ import functools
 import json
 import math
 import os
+import pickle
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -478,12 +480,12 @@ class _Painter:
 _WORKER: dict[str, _Painter] = {}
 
 
-def _worker_start(spec: _DrawSpec, backend: str) -> None:
-    # Ctrl-C reaches the whole process group; the parent stops the workers (one message, not one per process).
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _worker_start(spec_file: str, backend: str) -> None:
     # One rasterizer thread per worker: the workers are the parallelism (Mesa llvmpipe reads this).
     os.environ["LP_NUM_THREADS"] = "1"
     mjcompat.use_gl_backend(backend)
+    with open(spec_file, "rb") as f:
+        spec = pickle.load(f)
     _WORKER["painter"] = _Painter(spec, contextlib.ExitStack())
 
 
@@ -502,9 +504,20 @@ def _draw_frames(spec: _DrawSpec, arm: Arm, samples: list[np.ndarray], *, worker
         return (painter.draw(ks) for ks in jobs)
     import multiprocessing
 
-    # Spawned, not forked: a fresh interpreter per worker, no GL state inherited.
-    pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(
-        workers, initializer=_worker_start, initargs=(spec, backend)))
+    # Spawned, not forked: a fresh interpreter per worker, no GL state inherited. Ctrl-C reaches the
+    # whole process group; the workers start with SIGINT ignored (kept across exec, and Python then
+    # installs no handler), so only this process reports it, even while a worker still imports. The
+    # recordings go through a file: the start-up message stays small, so this process does not wait
+    # (deaf to Ctrl-C) for the workers to read it.
+    spec_file = stack.enter_context(tempfile.NamedTemporaryFile(prefix="bracemj-render-", suffix=".pickle"))
+    pickle.dump(spec, spec_file)
+    spec_file.flush()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(
+            workers, initializer=_worker_start, initargs=(spec_file.name, backend)))
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return pool.imap(_worker_draw, jobs, chunksize=WORKER_CHUNK_FRAMES)
 
 

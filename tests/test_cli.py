@@ -134,3 +134,19 @@ def test_cases_lists_every_shipped_case(capsys):
     for line in lines:
         case = load_case(line.split()[0])
         assert f"{len(case.joints)} joints" in line
+
+
+@pytest.mark.parametrize("delay_s", [0.15, 1.5])  # during start-up (imports take ~0.4 s), during the run
+def test_ctrl_c_exits_130_with_one_line_and_writes_nothing(delay_s, tmp_path):
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "bracemj", "simulate", "--duration", "30", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(delay_s)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert (proc.returncode, err) == (130, "bracemj: interrupted\n")
+    assert list(tmp_path.iterdir()) == []

@@ -143,12 +143,15 @@ def test_hand_load_is_a_point_mass_at_the_hand():
 @pytest.mark.parametrize("name", sorted(shipped_cases()))
 def test_only_pads_and_their_surfaces_collide(name):
     """Pad i (a sphere of the pad radius at its site) collides with surface i only; the arm's
-    own geoms with nothing."""
+    own geoms with nothing (scenery in the world body, like the pusher's table, keeps its bits:
+    world geoms never collide with one another)."""
     case = load_case(name)
     arm = build_model(case)
     m = arm.model
-    colliding = {i for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]}
-    assert colliding == {g for b in arm.braces for g in (b.pad_geom, b.surface_geom)}
+    ct, ca, body = m.geom_contype, m.geom_conaffinity, m.geom_bodyid
+    pairs = {(i, j) for i in range(m.ngeom) for j in range(i + 1, m.ngeom)
+             if body[i] != body[j] and ((ct[i] & ca[j]) or (ct[j] & ca[i]))}
+    assert pairs == {tuple(sorted((b.pad_geom, b.surface_geom))) for b in arm.braces}
     for i, b in enumerate(arm.braces):
         assert m.geom_size[b.pad_geom, 0] == case.pad_radius_m and m.geom_bodyid[b.pad_geom] == b.body
         np.testing.assert_allclose(m.geom_pos[b.pad_geom], m.site_pos[b.site], rtol=0, atol=0)
@@ -250,6 +253,17 @@ def test_user_mjcf_gets_exactly_its_dcmotors():
     assert m.opt.timestep == case.timestep_s and m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     d = _forward(arm, np.zeros(5), np.ones(5))
     np.testing.assert_allclose(d.qfrc_passive, -(USER_DAMPING_NMS + GEAR**2 * D_REDUCER_NMS), rtol=1e-13)
+
+
+def test_every_build_of_a_case_is_the_same_model():
+    """Building a case is deterministic: 20 builds of the user's arm, with other specs made and
+    freed in between (a stale Python id once decided which geoms were the arm's), hash alike."""
+    case = user_case()
+    keys = set()
+    for _ in range(20):
+        keys.add(model_key(case))
+        load_spec(mjcf_dir() / "arm.xml")
+    assert len(keys) == 1
 
 
 def test_user_mjcf_floor_never_collides():

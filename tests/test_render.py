@@ -626,9 +626,24 @@ def test_ctrl_c_during_render_exits_130_with_one_line(backend, tmp_path):
     # Ctrl-C in a terminal interrupts the whole process group: bracemj and its ffmpeg encoder.
     proc = subprocess.Popen([sys.executable, "-m", "bracemj", "render", "--duration", "30", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    # Wait until the encoder runs (a child process), i.e. frames are being drawn.
+    # Wait until the encoder runs (an ffmpeg child), i.e. frames are being drawn; other children come
+    # first (the OpenGL probe, a version check at glfw's import).
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
-    while proc.poll() is None and not (children.exists() and children.read_text().split()):
+
+    def cmdline(pid: str) -> str:
+        try:
+            return Path(f"/proc/{pid}/cmdline").read_text(errors="replace")
+        except OSError:  # the child has ended
+            return ""
+
+    def encoding() -> bool:
+        try:
+            kids = children.read_text().split()
+        except OSError:
+            return False
+        return any("ffmpeg" in cmdline(k) for k in kids)
+
+    while proc.poll() is None and not encoding():
         time.sleep(0.05)
     time.sleep(0.5)
     os.killpg(proc.pid, signal.SIGINT)
