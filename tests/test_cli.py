@@ -12,19 +12,9 @@ import numpy as np
 import pytest
 
 from bracemj.case import load_case, shipped_cases
-from bracemj.cli import main
 
 #: Simulated time of runs that must be refused (short, so a miss is cheap) [s].
 PROBE_DURATION_S = "0.1"
-
-
-def _run(argv, capsys):
-    try:
-        rc = main(argv)
-    except SystemExit as exc:  # argparse's own errors
-        rc = exc.code
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 @pytest.mark.parametrize(
@@ -54,37 +44,37 @@ def _run(argv, capsys):
         (["--record", "2"], "unrecognized arguments: --record"),
     ],
 )
-def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, args, fragment):
+def test_bad_input_one_line_exit_2_nothing_written(tmp_path, cli_run, args, fragment):
     out_dir = tmp_path / "out"
-    rc, _, err = _run(["simulate", "--duration", PROBE_DURATION_S, "--out", str(out_dir), *args], capsys)
+    rc, _, err = cli_run(["simulate", "--duration", PROBE_DURATION_S, "--out", str(out_dir), *args])
     assert rc == 2, err
     assert fragment in err
     assert len(err.strip().splitlines()) == 1 and err.startswith("bracemj")
     assert not out_dir.exists()
 
 
-def test_empty_output_folder_is_refused(tmp_path, monkeypatch, capsys):
+def test_empty_output_folder_is_refused(tmp_path, monkeypatch, cli_run):
     """``--out ''`` would write into the current folder: one line, exit 2, nothing written."""
     monkeypatch.chdir(tmp_path)
-    rc, _, err = _run(["simulate", "--duration", PROBE_DURATION_S, "--out", ""], capsys)
+    rc, _, err = cli_run(["simulate", "--duration", PROBE_DURATION_S, "--out", ""])
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "--out" in err
     assert list(tmp_path.iterdir()) == []
 
 
-def test_divergence_exit_1_names_time(tmp_path, capsys):
+def test_divergence_exit_1_names_time(tmp_path, cli_run):
     out_dir = tmp_path / "out"
     # f_nd = 1e7 N asks for ~1e7 V: MuJoCo flags the control as huge and the run diverges.
-    rc, _, err = _run(["simulate", "--duration", "0.5", "--force", "1e7", "--out", str(out_dir)], capsys)
+    rc, _, err = cli_run(["simulate", "--duration", "0.5", "--force", "1e7", "--out", str(out_dir)])
     assert rc == 1
     assert "diverged by t = 0.0" in err and "mjWARN_BADQACC" in err
     assert len(err.strip().splitlines()) == 1
     assert not out_dir.exists()
 
 
-def test_unusable_output_path_is_one_line(tmp_path, capsys):
+def test_unusable_output_path_is_one_line(tmp_path, cli_run):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    rc, _, err = _run(["simulate", "--duration", "0.05", "--out", str(blocker / "sub")], capsys)
+    rc, _, err = cli_run(["simulate", "--duration", "0.05", "--out", str(blocker / "sub")])
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "file" in err
 
 
@@ -103,16 +93,16 @@ def test_simulate_writes_outputs_and_json(tmp_path):
         assert z["t_s"].shape == (500,)
 
 
-def test_options_override_the_case(tmp_path, capsys):
+def test_options_override_the_case(tmp_path, cli_run):
     """--force per brace, --friction on every surface, --brace lifted onto an inclined plane."""
     out = tmp_path / "six"
-    rc, stdout, err = _run(["simulate", "--case", "six-link-two-braces", "--duration", "0.05", "--force", "12", "18",
-                            "--friction", "0", "--json", "--out", str(out)], capsys)
+    rc, stdout, err = cli_run(["simulate", "--case", "six-link-two-braces", "--duration", "0.05", "--force", "12", "18",
+                            "--friction", "0", "--json", "--out", str(out)])
     assert rc == 0, err
     braces = json.loads(stdout)["scenario"]["brace"]
     assert [b["force_N"] for b in braces] == [12.0, 18.0] and [b["friction"] for b in braces] == [0.0, 0.0]
-    rc, stdout, err = _run(["simulate", "--case", "incline", "--duration", "0.05", "--brace", "0.45", "--json",
-                            "--out", str(tmp_path / "incline")], capsys)
+    rc, stdout, err = cli_run(["simulate", "--case", "incline", "--duration", "0.05", "--brace", "0.45", "--json",
+                            "--out", str(tmp_path / "incline")])
     assert rc == 0, err
     (b,) = json.loads(stdout)["scenario"]["brace"]
     n, p = np.asarray(b["normal"]), np.asarray(b["point_m"])
@@ -120,14 +110,14 @@ def test_options_override_the_case(tmp_path, capsys):
     assert math.isclose(b["target_m"][2], -n[1] / n[2] * 0.45, abs_tol=1e-12)
 
 
-def test_human_summary(tmp_path, capsys):
-    rc, out, _ = _run(["simulate", "--duration", "3.5", "--free", "--out", str(tmp_path / "f")], capsys)
+def test_human_summary(tmp_path, cli_run):
+    rc, out, _ = cli_run(["simulate", "--duration", "3.5", "--free", "--out", str(tmp_path / "f")])
     assert rc == 0
     assert "free arm" in out and "energy E_sum(T)" in out and "hand error after 3 s" in out
 
 
-def test_cases_lists_every_shipped_case(capsys):
-    rc, out, _ = _run(["cases"], capsys)
+def test_cases_lists_every_shipped_case(cli_run):
+    rc, out, _ = cli_run(["cases"])
     assert rc == 0
     lines = out.strip().splitlines()
     assert [line.split()[0] for line in lines] == sorted(shipped_cases())

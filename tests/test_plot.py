@@ -29,15 +29,6 @@ C0_RGB = np.array([0x1F, 0x77, 0xB4]) / 255.0
 C0_TOLERANCE = 0.02
 
 
-def _run(argv, capsys):
-    try:
-        rc = main(argv)
-    except SystemExit as exc:  # argparse's own errors
-        rc = exc.code
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
 @pytest.fixture(scope="module")
 def run_dirs(tmp_path_factory):
     """One braced and one free 1 s run, saved by ``bracemj simulate``."""
@@ -58,8 +49,8 @@ def _check_png(path, size_px):
     assert (np.abs(rgb - C0_RGB).max(axis=-1) < C0_TOLERANCE).any(), f"{path.name} has no C0 curve"
 
 
-def test_braced_run_gives_every_figure(run_dirs, capsys):
-    rc, out, err = _run(["plot", str(run_dirs["braced"])], capsys)
+def test_braced_run_gives_every_figure(run_dirs, cli_run):
+    rc, out, err = cli_run(["plot", str(run_dirs["braced"])])
     assert (rc, err) == (0, "")
     for name, size in EXPECTED_PX.items():
         _check_png(run_dirs["braced"] / name, size)
@@ -67,9 +58,9 @@ def test_braced_run_gives_every_figure(run_dirs, capsys):
     assert not list(run_dirs["braced"].glob(".*.tmp")), "a temporary file was left behind"
 
 
-def test_free_run_has_no_force_figure_and_out_elsewhere(run_dirs, tmp_path, capsys):
+def test_free_run_has_no_force_figure_and_out_elsewhere(run_dirs, tmp_path, cli_run):
     target = tmp_path / "figs" / "free"
-    rc, _, err = _run(["plot", str(run_dirs["free"]), "--out", str(target)], capsys)
+    rc, _, err = cli_run(["plot", str(run_dirs["free"]), "--out", str(target)])
     assert (rc, err) == (0, "")
     expected = {k: v for k, v in EXPECTED_PX.items() if k != "plot_normal_force.png"}
     assert sorted(p.name for p in target.iterdir()) == sorted(expected)
@@ -101,11 +92,11 @@ def _bad_dirs(tmp_path, braced):
     }
 
 
-def test_bad_input_is_one_line_exit_2_nothing_written(run_dirs, tmp_path, capsys):
+def test_bad_input_is_one_line_exit_2_nothing_written(run_dirs, tmp_path, cli_run):
     cases = _bad_dirs(tmp_path, run_dirs["braced"])
     before = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*")}
     for label, (argv, fragment) in cases.items():
-        rc, out, err = _run(["plot", *argv], capsys)
+        rc, out, err = cli_run(["plot", *argv])
         assert rc == 2, label
         assert err.count("\n") == 1 and fragment in err, (label, err)
         assert out == "", label
