@@ -35,7 +35,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description="Run E*_sum against the first brace's position for every force, load and centre (default for "
                     "the paper's case: the paper's grid, 357 runs; for any other case: its own values), write "
                     "sweep.csv, one figure per load and the table against the paper. Finished runs are cached in "
-                    "OUT/cache, so an interrupted sweep resumes where it stopped.",
+                    "OUT/cache, so an interrupted sweep resumes where it stopped. --vary FIELD=LIST sweeps any numeric "
+                    "case field instead (docs/usage.md).",
     )
     add_case_arguments(p, only=_BASE_CASE_OPTIONS)
     g = p.add_argument_group("grid (LIST: a,b,c or inclusive start:stop:step; default: the paper's grid for the "
@@ -48,6 +49,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"first brace's target y [m], placed on its surface (paper: y_d2 = y_2(0), {_PAPER_BRACES})")
     g.add_argument("--forces", default=None, metavar="LIST",
                    help="desired normal force f_nd of every brace [N] (default: the case's, paper 30)")
+    g.add_argument("--vary", action="append", default=None, metavar="FIELD=LIST",
+                   help="vary any numeric case field instead of the options above (repeat for more axes; the "
+                        "grid is their product), e.g. brace.force_N=10:40:10, load_kg=0,0.4, "
+                        "trajectory.center_m[1]=0.8:1.0:0.1, brace[0].kp_N_per_m=100,150; an unknown FIELD "
+                        "lists the valid ones")
     g.add_argument("--max-runs", type=int, default=MAX_RUNS, metavar="N",
                    help=f"refuse grids of more runs (default {MAX_RUNS})")
     p.add_argument("--out", default="bracemj_sweep", metavar="DIR", help="output folder (default: bracemj_sweep)")
@@ -104,6 +110,8 @@ def _grid(args: argparse.Namespace):
         raise CaseError(f"--batch-size must be >= 1, got {args.batch_size}")
     if args.max_runs < 1:
         raise CaseError(f"--max-runs must be >= 1, got {args.max_runs}")
+    if args.vary is not None:
+        return _vary_grid(args)
     default = Grid.for_case(load_case(args.case))
     changes = {"base": case_from_args(args), "max_runs": args.max_runs}
     for option, field in (("loads", "loads_kg"), ("centers_y", "centers_y_m"), ("braces", "braces_y_m"),
@@ -115,6 +123,25 @@ def _grid(args: argparse.Namespace):
         changes["center_z_m"] = args.center_z
     grid = dataclasses.replace(default, **changes)
     grid.cases()  # the grid's own checks (axes, run count, loads, brace targets)
+    return grid
+
+
+#: The grid options a --vary sweep replaces (their fields are --vary paths: load_kg, ...).
+_GRID_OPTIONS = ("loads", "centers_y", "center_z", "braces", "forces")
+
+
+def _vary_grid(args: argparse.Namespace):
+    """The ``--vary`` grid: its axes over the case of the options, every run checked."""
+    from bracemj.sweep.vary import VaryGrid, parse_axis
+
+    mixed = [f"--{o.replace('_', '-')}" for o in _GRID_OPTIONS if getattr(args, o) is not None]
+    if mixed:
+        raise CaseError(f"--vary replaces the grid options; drop {', '.join(mixed)} and vary those fields with "
+                        "--vary (load_kg, trajectory.center_m[1], brace[0].target_m[1], brace.force_N)")
+    base = case_from_args(args)
+    grid = VaryGrid(base=base, axes=tuple(parse_axis(text, base=base, max_values=args.max_runs)
+                                          for text in args.vary), max_runs=args.max_runs)
+    grid.cases()  # overlapping axes, the run count, every combination
     return grid
 
 
@@ -135,22 +162,28 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     from bracemj.cli import check_out_dir
     from bracemj.sweep.compare import comparison_markdown
     from bracemj.sweep.report import sweep
+    from bracemj.sweep.vary_report import best_line, vary_sweep
 
     out = check_out_dir(args.out)
     grid = _grid(args)
     client = None if args.dask is None else _dask_client(args.dask)
+    units = dict(out_dir=out, executor=None if client is None else client.get_executor(), workers=args.workers,
+                 batch_size=args.batch_size, progress=not args.no_progress)
     try:
         with _sigterm_as_interrupt():
-            report = sweep(grid, out_dir=out, executor=None if client is None else client.get_executor(),
-                           workers=args.workers, batch_size=args.batch_size, optimize=not args.no_optimize,
-                           progress=not args.no_progress)
+            if args.vary is None:
+                report = sweep(grid, optimize=not args.no_optimize, **units)
+                table = comparison_markdown(report.comparison)
+            else:
+                report = vary_sweep(grid, **units)
+                table = best_line(report.best, energy=report.energy, paths=grid.paths) + "\n"
     finally:
         if client is not None:
             client.close()
     n = len(report.rows)
     print(f"{n} runs: {report.run.computed} computed, {n - report.run.computed} from the cache"
           + (f", {report.run.rejected} cache entries rejected and recomputed" if report.run.rejected else ""))
-    print(comparison_markdown(report.comparison), end="")
+    print(table, end="")
     for path in report.files:
         print(f"  wrote {path}")
     sys.stdout.flush()

@@ -106,6 +106,9 @@ BAD_INPUTS: tuple[str, ...] = (
     "sweep --out a_file",
     "sweep --out ''",
     "sweep --work 2",
+    "sweep --vary no_such_field=1",
+    "sweep --vary brace.force_N=-5",
+    "sweep --vary force_N=10 --loads 0,1",
     # study
     "study",
     "study bogus",

@@ -127,6 +127,18 @@ def test_sweep_cancelled_is_a_package_error():
     (["--out", ""], "--out must name a folder"),
     (["--load", "0.2"], "unrecognized arguments: --load"),    # no prefix matching of --loads
     (["--case", "paper", "--free"], "unrecognized arguments: --free"),
+    (["--vary", "no_such_field=1"], "unknown case field 'no_such_field'; valid: duration_s, "),
+    (["--vary", "brace.force_N=-5,10"], "brace 'elbow' force_N must be >= 0, got -5"),
+    (["--vary", "braced=0,1"], "braced is a bool field, not a number"),
+    (["--vary", "controller=1"], "controller is a str field, not a number"),
+    (["--vary", "kp_N_per_m=1"], "ambiguous; give one of trajectory.kp_N_per_m, brace.kp_N_per_m"),
+    (["--vary", "force_N"], "give FIELD=LIST"),
+    (["--vary", "force_N=30:10:5"], "is reversed"),
+    (["--vary", "force_N=10,20", "--vary", "brace[0].force_N=5"], "set the same field"),
+    (["--vary", "force_N=1:100:1", "--vary", "load_kg=0:1:0.1", "--max-runs", "1000"],
+     "the --vary grid has 1100 runs, more than the limit of 1000"),
+    (["--duration", "1", "--vary", "timestep_s=2"], "timestep_s must be <= duration_s (1 s)"),
+    (["--vary", "force_N=10", "--loads", "0"], "--vary replaces the grid options; drop --loads"),
 ])
 def test_bad_sweep_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, monkeypatch, argv, fragment):
     monkeypatch.chdir(tmp_path)
@@ -244,15 +256,20 @@ RESUME_ARGS = ["--loads", "0", "--centers-y", "0.9", "--braces", "0.3:0.6:0.1", 
                "--batch-size", "1", "--no-optimize", "--no-progress"]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_resume_after_kill_recomputes_only_missing(tmp_path, sig):
+#: The same four runs' worth as a ``--vary`` sweep of every brace's force.
+VARY_RESUME_ARGS = ["--vary", "force_N=25:40:5", "--duration", "1", "--batch-size", "1", "--no-progress"]
+
+
+@pytest.mark.parametrize(("sig", "args"), [(signal.SIGTERM, RESUME_ARGS), (signal.SIGINT, RESUME_ARGS),
+                                           (signal.SIGTERM, VARY_RESUME_ARGS)], ids=["grid-term", "grid-int", "vary"])
+def test_resume_after_kill_recomputes_only_missing(tmp_path, sig, args):
     """Kill a sweep subprocess once some runs are cached; the resumed sweep computes exactly the
     missing runs, leaves the finished entries untouched, and writes the CSV of an uninterrupted sweep."""
     total = 4
     out = tmp_path / "killed"
     cache = out / "cache"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "bracemj", "sweep", *RESUME_ARGS, "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "bracemj", "sweep", *args, "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     deadline = time.monotonic() + 120
     while (not cache.is_dir() or len(list(cache.glob("*.json"))) < 2) and time.monotonic() < deadline:
@@ -266,13 +283,13 @@ def test_resume_after_kill_recomputes_only_missing(tmp_path, sig):
     assert 2 <= len(done) < total
     assert not list(cache.glob(".*.tmp"))
 
-    resumed = subprocess.run([sys.executable, "-m", "bracemj", "sweep", *RESUME_ARGS, "--out", str(out)],
+    resumed = subprocess.run([sys.executable, "-m", "bracemj", "sweep", *args, "--out", str(out)],
                              capture_output=True, text=True, env=env, check=True)
     assert f"{total} runs: {total - len(done)} computed, {len(done)} from the cache" in resumed.stdout
     assert {p: p.stat().st_mtime_ns for p in done} == done
 
     fresh = tmp_path / "fresh"
-    assert main(["sweep", *RESUME_ARGS, "--out", str(fresh)]) == 0
+    assert main(["sweep", *args, "--out", str(fresh)]) == 0
     assert (out / "sweep.csv").read_text() == (fresh / "sweep.csv").read_text()
 
 

@@ -9,7 +9,12 @@ Modules, in the order the data flows:
 - :mod:`~bracemj.sweep.optimum`: the bounded optimizer between grid points;
 - :mod:`~bracemj.sweep.compare`: the optima against the paper;
 - :mod:`~bracemj.sweep.figures`: the horseshoe figures;
-- :mod:`~bracemj.sweep.report`: :func:`sweep`, all of the above into one folder.
+- :mod:`~bracemj.sweep.report`: :func:`sweep`, all of the above into one folder;
+- :mod:`~bracemj.sweep.vary`: generic axes (``--vary FIELD=LIST``): any numeric case field by its path;
+- :mod:`~bracemj.sweep.vary_report`: :func:`vary_sweep`, a grid of such axes into one folder.
+
+:func:`run_sweep` runs any list of cases through the cache (the grid and ``--vary`` sweeps both
+use it); e.g. ``run_sweep([case.replace_brace(0, force_N=f) for f in (10, 20)], cache_dir="c")``.
 """
 
 from bracemj.sweep.compare import comparison_markdown, comparison_rows
@@ -18,24 +23,33 @@ from bracemj.sweep.optimum import TrueOptimum, true_optima
 from bracemj.sweep.report import SweepReport, sweep
 from bracemj.sweep.runner import SweepCancelled, SweepRun, run_sweep
 from bracemj.sweep.table import GridOptimum, csv_columns, grid_optima, read_csv
+from bracemj.sweep.vary import Axis, FieldPath, Fields, VaryGrid, parse_axis
+from bracemj.sweep.vary_report import VaryReport, vary_sweep
 
 __all__ = [
     "MAX_RUNS",
     "STATUSES",
+    "Axis",
+    "FieldPath",
+    "Fields",
     "Grid",
     "GridOptimum",
     "SweepCancelled",
     "SweepReport",
     "SweepRun",
     "TrueOptimum",
+    "VaryGrid",
+    "VaryReport",
     "comparison_markdown",
     "comparison_rows",
     "csv_columns",
     "grid_optima",
+    "parse_axis",
     "parse_values",
     "read_csv",
     "run_sweep",
     "sweep",
     "sweep_status",
     "true_optima",
+    "vary_sweep",
 ]

@@ -11,14 +11,13 @@ from pathlib import Path
 from typing import Any
 
 from bracemj.atomic import atomic_write_text
-from bracemj.batch import ModelCache
 from bracemj.case import Case
 from bracemj.sweep.compare import comparison_markdown, comparison_rows, paper_force_N
 from bracemj.sweep.figures import plot_load
 from bracemj.sweep.grid import STATUSES, Grid
 from bracemj.sweep.optimum import TrueOptimum, true_optima
 from bracemj.sweep.paper import PAPER_MIN_ENERGY_J
-from bracemj.sweep.runner import SweepRun, cache_keys, check_units, run_sweep
+from bracemj.sweep.runner import SweepRun, run_into, run_sweep
 from bracemj.sweep.table import csv_row, csv_text, grid_optima
 
 
@@ -76,14 +75,9 @@ def sweep(
     from tqdm import tqdm
 
     grid = Grid() if grid is None else grid
-    cases = grid.cases()
-    check_units(workers=workers, batch_size=batch_size)
-    models = ModelCache()
-    keys = cache_keys(cases, models=models)  # every run checked before anything is written
     out = Path(out_dir)
-    common = dict(cache_dir=out / "cache", executor=executor, workers=workers, models=models)
-    out.mkdir(parents=True, exist_ok=True)
-    run = run_sweep(cases, keys=keys, batch_size=batch_size, progress=progress, **common)
+    run, common = run_into(grid.cases(), out_dir=out, executor=executor, workers=workers, batch_size=batch_size,
+                           progress=progress)
     rows = [csv_row(c, s, key=k) for c, s, k in zip(run.cases, run.summaries, run.keys, strict=True)]
     motors = len(grid.base.joints)
     files = [out / "sweep.csv"]

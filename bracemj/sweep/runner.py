@@ -17,6 +17,7 @@ import os
 import sys
 import threading
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from bracemj.batch import ModelCache, run_batch
@@ -214,3 +215,32 @@ def run_sweep(
             executor.shutdown(wait=True, cancel_futures=True)
     return SweepRun(cases=cases, summaries=summaries, keys=keys, computed=len(missing),  # type: ignore[arg-type]
                     rejected=len(cache.rejected))
+
+
+def run_into(
+    cases: Sequence[Case],
+    *,
+    out_dir: str | os.PathLike[str],
+    executor: cf.Executor | None,
+    workers: int,
+    batch_size: int | None,
+    progress: bool,
+) -> tuple[SweepRun, dict[str, Any]]:
+    """Check every run (models and initial postures), then create ``out_dir`` and run them
+    through ``out_dir/cache``.
+
+    Returns:
+        The :class:`SweepRun` and the :func:`run_sweep` keywords (cache, executor, workers,
+        compiled models) for further runs through the same cache.
+
+    Raises:
+        CaseError: See :func:`run_sweep`; nothing is written then.
+        ModelError: A model does not build; nothing is written then.
+    """
+    check_units(workers=workers, batch_size=batch_size)
+    models = ModelCache()
+    keys = cache_keys(cases, models=models)  # every run checked before anything is written
+    out = Path(out_dir)
+    common: dict[str, Any] = dict(cache_dir=out / "cache", executor=executor, workers=workers, models=models)
+    out.mkdir(parents=True, exist_ok=True)
+    return run_sweep(cases, keys=keys, batch_size=batch_size, progress=progress, **common), common

@@ -37,23 +37,24 @@ def csv_row(case: Case, summary: dict[str, Any], *, key: str) -> dict[str, Any]:
     """One ``sweep.csv`` row (values as Python objects; None for not applicable).
 
     ``brace_y_m`` and ``force_N`` are the first brace's target y [m] and f_nd [N];
-    ``S_m`` = y_c - brace y [m]; ``status`` is :func:`~bracemj.sweep.grid.sweep_status`,
-    ``run_status`` the run's own.
+    ``S_m`` = y_c - brace y [m] (all three None for a case with no brace); ``status`` is
+    :func:`~bracemj.sweep.grid.sweep_status`, ``run_status`` the run's own.
     """
     motors = len(case.joints)
     per = summary["energy_per_motor_J"] or [None] * motors
     late = summary["energy_per_motor_after_3s_J"] or [None] * motors
-    center, b0 = case.trajectory.center_m, case.braces[0]
+    center = case.trajectory.center_m
+    b0 = case.braces[0] if case.braces else None
     row = {
         "load_kg": case.load_kg,
         "center_y_m": center[1],
         "center_z_m": center[2],
-        "brace_y_m": b0.target_m[1],
+        "brace_y_m": None if b0 is None else b0.target_m[1],
         "energy_after_3s_J": summary["energy_after_3s_J"],
         "energy_J": summary["energy_J"],
         "status": sweep_status(summary),
-        "S_m": round(center[1] - b0.target_m[1], GRID_DECIMALS),
-        "force_N": b0.force_N,
+        "S_m": None if b0 is None else round(center[1] - b0.target_m[1], GRID_DECIMALS),
+        "force_N": None if b0 is None else b0.force_N,
         "duration_s": case.duration_s,
         "run_status": RunSummary.whole_run_status(summary),
         **{name: summary[name] for name in _SUMMARY_COLUMNS},
@@ -73,9 +74,10 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-def csv_text(rows: Sequence[dict[str, Any]], *, motors: int) -> str:
-    """``sweep.csv`` as text: :func:`csv_columns`, floats at full precision (repr), "" for None."""
-    columns = csv_columns(motors)
+def csv_text(rows: Sequence[dict[str, Any]], *, motors: int, lead: Sequence[str] = ()) -> str:
+    """``sweep.csv`` as text: ``lead`` (a ``--vary`` sweep's paths), then :func:`csv_columns`
+    without those already in ``lead``; floats at full precision (repr), "" for None."""
+    columns = (*lead, *(c for c in csv_columns(motors) if c not in lead))
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(columns)
