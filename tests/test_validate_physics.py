@@ -77,14 +77,15 @@ def test_new_arms_frictionless_eq1_per_brace_after_3_s(make):
     assert worst.shape == (len(case.braces),)
     assert (worst <= eq1.SOFT_FRACTION_TOL * tr.force_N).all(), worst / tr.force_N
     # The residual is the braces' acceleration through their surfaces (Newton's law), not noise.
-    resid, soft, fric = eq1.residual_split(tr)
-    assert np.max(np.abs(resid - soft - fric)[w]) <= eq1.IDENTITY_TOL_N
+    resid, soft, fric, solver = eq1.residual_split(tr)
+    assert np.max(np.abs(resid - soft - fric - solver)[w]) <= eq1.IDENTITY_TOL_N
 
 
 def test_residual_is_exactly_the_braces_acceleration(traces):
-    # Newton's law in MuJoCo's solution: f_n - f_eq1 = A^-1 c'' on a frictionless surface.
+    # Newton's law in MuJoCo's solution: f_n - f_eq1 = A^-1 c'' on a frictionless surface (the
+    # paper's contact converges in MuJoCo's solver: no solver part).
     tr = traces["frictionless"]
-    resid, soft, fric = eq1.residual_split(tr)
+    resid, soft, fric, _ = eq1.residual_split(tr)
     w = tr.window(RUNS[True]["settle_s"])
     assert np.max(np.abs(fric[w])) <= eq1.IDENTITY_TOL_N
     assert np.max(np.abs(resid - soft)[w]) <= eq1.IDENTITY_TOL_N
@@ -107,8 +108,16 @@ def test_sliding_run_slides_and_friction_term_helps(traces):
     checks = _by_name(eq1.sliding(traces["sliding"], settle_s=RUNS[True]["slide_settle_s"])[0])
     assert checks["eq1.sliding.elbow.sliding_fraction"].value >= 0.95
     assert checks["eq1.sliding.elbow.friction_opposes_slip"].passed
+    # The 5 mm pad's lever arm is a small part of the site's friction term, so the paper's term
+    # must (and does) beat ignoring friction: a check, not a figure.
+    assert checks["eq1.sliding.lever_arm_ratio"].value < eq1.LEVER_PREMISE_RATIO
+    assert checks["eq1.sliding.k_over_k0_rms"].tolerance == 1.0
     assert checks["eq1.sliding.k_over_k0_rms"].value < 1.0
     assert checks["eq1.sliding.contact_point_jt.identity_N"].passed
+    # A planar arm slips along one tangent, and MuJoCo's soft cone acts along a_t + b v_t on that
+    # same line: its friction is Coulomb's, the direction part is round-off.
+    assert checks["eq1.sliding.elbow.friction_direction_law"].passed
+    assert checks["eq1.sliding.contact_point_jt.direction_N"].value <= eq1.IDENTITY_TOL_N
     # With the pad's lever arm in j_t only the elbow's acceleration through the table is left.
     assert checks["eq1.sliding.contact_point_jt.elbow.max_fraction"].value <= eq1.SOFT_FRACTION_TOL
 
@@ -211,6 +220,10 @@ def test_pinocchio_agrees_with_mujoco(traces):
     assert len(pin_checks) == 9
     for c in pin_checks:
         assert c.passed, (c.name, c.value)
+    # The same quantities from Pinocchio built on MuJoCo's compiled tree (the MJCF rows keep the KKT check).
+    tree_checks = [c for c in section.checks if c.name.startswith("dynamics.pin_tree.")]
+    assert len(tree_checks) == 8
+    assert all(c.passed for c in tree_checks), [(c.name, c.value) for c in tree_checks]
     assert any("<include>" in note for note in section.explanation)  # scene.xml includes arm.xml
 
 
@@ -254,5 +267,5 @@ def test_dynamics_without_pinocchio_skips_with_a_reason(traces, monkeypatch):
     monkeypatch.setattr(dynamics, "pinocchio_available", lambda: "Pinocchio is not installed (test)")
     section = dynamics.run(paper_case(), quick=True, traces=traces)
     assert "not installed" in section.skipped
-    assert not [c for c in section.checks if c.name.startswith("dynamics.pin.")]
+    assert not [c for c in section.checks if c.name.startswith(("dynamics.pin.", "dynamics.pin_tree."))]
     assert all(c.passed for c in section.checks)  # the finite-difference checks still run

@@ -14,8 +14,11 @@ gravity as the gradient of the potential energy and Coriolis/centrifugal forces 
 Lagrange's equations, :math:`c = \dot M \dot q - \tfrac12 \partial_q(\dot q^T M \dot q)`, with M
 differenced along the velocity; :math:`\dot J\dot q` by differencing J along the velocity.
 
-(b) Pinocchio parses the case's own MJCF (:mod:`bracemj.validate.pinocchio_arm`, which says
-what its parser leaves out and how it is put back).
+(b) Pinocchio, twice: parsing the case's own MJCF (:mod:`bracemj.validate.pinocchio_arm`, which
+says what its parser leaves out and how it is put back; rows ``dynamics.pin.*``, absent with the
+reason where the parser misreads the file), and built from MuJoCo's compiled tree
+(:mod:`bracemj.validate.pinocchio_tree`; rows ``dynamics.pin_tree.*``: MuJoCo's algorithms
+against Pinocchio's on the same parameters). The KKT check uses the first that is usable.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from bracemj import mjcompat
 from bracemj.case import Case
 from bracemj.model import Arm, build_model
 from bracemj.validate.common import Check, Section, Table
-from bracemj.validate.pinocchio_arm import PinocchioArm, PinocchioUnusable, pinocchio_available
+from bracemj.validate.pinocchio_arm import SOURCES, PinocchioArm, PinocchioUnusable, pinocchio_available
 from bracemj.validate.trace import Trace
 
 #: Central differences with step EPS: truncation ~EPS^2 |f'''| ~ 1e-12 and round-off
@@ -40,6 +43,10 @@ FD_TOL = {"M": 1e-8, "bias": 1e-7, "jac": 1e-8, "jdot_qdot": 1e-8}
 #: Two double-precision implementations of the same rigid-body algorithms: round-off
 #: ~1e-15 x O(1-10) values; the issue asks for 1e-10.
 PIN_TOL = 1e-10
+
+#: Row prefix of each Pinocchio source and what it is, for the descriptions.
+PIN_PREFIX = {"mjcf": "dynamics.pin", "compiled": "dynamics.pin_tree"}
+PIN_WHAT = {"mjcf": "parsed from the MJCF file", "compiled": "built from MuJoCo's compiled tree"}
 
 #: Pinocchio's KKT solution against Eq. 1: 30 N x cond(KKT) (~1e3) x 1e-16 ~ 1e-11 N.
 LAMBDA_TOL_N = 1e-9
@@ -181,9 +188,9 @@ def _max_diff(a: list[dict[str, np.ndarray]], b: list[dict[str, np.ndarray]], ke
 
 
 def _load_checks(case: Case, *, quick: bool, pin_reason: str | None
-                 ) -> tuple[list[Check], tuple[Any, ...] | None, str | None, tuple[str, ...]]:
-    """The checks at one hand load; also the mass table row, why Pinocchio was skipped (None
-    if it ran) and Pinocchio's notes."""
+                 ) -> tuple[list[Check], tuple[Any, ...] | None, dict[str, str], dict[str, tuple[str, ...]]]:
+    """The checks at one hand load; also the mass table row (the MJCF route's), why each
+    Pinocchio source was skipped and each used source's notes."""
     arm = build_model(case)
     data = mujoco.MjData(arm.model)
     ids = sites(case, arm)
@@ -195,26 +202,36 @@ def _load_checks(case: Case, *, quick: bool, pin_reason: str | None
     checks = [Check(f"dynamics.fd.{q}.{key}", f"{tag}: max |MuJoCo - finite differences of MuJoCo's kinematics| of "
                     f"{q} over {len(states)} random states", _max_diff(mj, fd, q), unit, tolerance=FD_TOL[q])
               for q, unit in QUANTITIES]
-    if pin_reason is not None:
-        return checks, None, pin_reason, ()
-    try:
-        pa = PinocchioArm(case, arm, rotor_armature_kgm2=rotor)
-    except PinocchioUnusable as exc:
-        return checks, None, str(exc), ()
-    pn = [pa.terms(q, v) for q, v in states]
-    checks += [Check(f"dynamics.pin.{q}.{key}", f"{tag}: max |MuJoCo - Pinocchio| of {q} over {len(states)} random "
-                     "states", _max_diff(mj, pn, q), unit, tolerance=PIN_TOL) for q, unit in QUANTITIES]
-    return checks, (tag, pa.parsed_mass_kg, mjcompat.total_mass(arm.model)), None, pa.notes
+    row, skipped, notes = None, {}, {}
+    for source in SOURCES:
+        if pin_reason is not None:
+            skipped[source] = pin_reason
+            continue
+        try:
+            pa = PinocchioArm(case, arm, rotor_armature_kgm2=rotor, source=source)
+        except PinocchioUnusable as exc:
+            skipped[source] = str(exc)
+            continue
+        pn = [pa.terms(q, v) for q, v in states]
+        checks += [Check(f"{PIN_PREFIX[source]}.{q}.{key}", f"{tag}: max |MuJoCo - Pinocchio ({PIN_WHAT[source]})| of "
+                         f"{q} over {len(states)} random states", _max_diff(mj, pn, q), unit, tolerance=PIN_TOL)
+                   for q, unit in QUANTITIES]
+        notes[source] = pa.notes
+        if source == "mjcf":
+            row = (tag, pa.parsed_mass_kg, mjcompat.total_mass(arm.model))
+    return checks, row, skipped, notes
 
 
-def kkt_check(tr: Trace, *, quick: bool) -> Check:
-    """Pinocchio's rigid constrained dynamics against Eq. 1 at states of a braced run with K = 0."""
-    pa = PinocchioArm(tr.case, tr.arm, rotor_armature_kgm2=reflected_armature(tr.case, tr.arm))
+def kkt_check(tr: Trace, *, quick: bool, source: str) -> Check:
+    """Pinocchio's rigid constrained dynamics against Eq. 1 at states of a braced run with K = 0
+    (Pinocchio's model from ``source``, one of :data:`~bracemj.validate.pinocchio_arm.SOURCES`)."""
+    pa = PinocchioArm(tr.case, tr.arm, rotor_armature_kgm2=reflected_armature(tr.case, tr.arm), source=source)
     contact = tr.in_contact.all(axis=1)
     sel = np.flatnonzero(contact)[:: max(1, int(contact.sum()) // N_STATES[quick])]
     lam = np.array([pa.rigid_normal_forces(tr.qpos_before[k], tr.qvel_before[k],
                                            tr.qfrc_actuator[k] + tr.qfrc_passive[k]) for k in sel])
-    return Check("dynamics.pin.kkt_vs_eq1_N", f"max |Pinocchio's rigid constrained-dynamics forces - Eq. 1's f_n| over "
+    return Check(f"{PIN_PREFIX[source]}.kkt_vs_eq1_N", f"max |Pinocchio's ({PIN_WHAT[source]}) rigid "
+                 "constrained-dynamics forces - Eq. 1's f_n| over "
                  f"the braces at {sel.size} states of the frictionless run (same applied torque)",
                  float(np.max(np.abs(lam - tr.f_eq1_N[sel]))), "N", tolerance=LAMBDA_TOL_N)
 
@@ -231,22 +248,29 @@ def run(case: Case, *, quick: bool, traces: dict[str, Trace]) -> Section:
     checks: list[Check] = []
     rows = []
     reason = pinocchio_available()
-    notes: tuple[str, ...] = ()
+    skipped: dict[str, str] = {}
+    notes: dict[str, tuple[str, ...]] = {}
     for load in loads:
-        c, row, reason, pin_notes = _load_checks(case.replace(load_kg=load), quick=quick, pin_reason=reason)
+        c, row, why, pin_notes = _load_checks(case.replace(load_kg=load), quick=quick, pin_reason=reason)
         checks += c
         if row is not None:
             rows.append(row)
-            notes = pin_notes  # the loaded arm's (it says what was done with the load)
-    if reason is None and "frictionless" in traces:
-        checks.append(kkt_check(traces["frictionless"], quick=quick))
+        skipped.update(why)
+        notes.update(pin_notes)  # the loaded arm's last (they say what was done with the load)
+    used = [source for source in SOURCES if source not in skipped]
+    if used and "frictionless" in traces:
+        checks.append(kkt_check(traces["frictionless"], quick=quick, source=used[0]))
     site_names = ", ".join((case.hand, *(b.site for b in case.braces)))
     explanation = (
         f"MuJoCo's mass matrix (rotor inertia k^2 I_m included), bias forces, the Jacobians and Jdot qdot of the sites "
         f"{site_names} are compared with finite differences of MuJoCo's own kinematics (positions only: the "
         "dynamics are rebuilt from Lagrange's equations) and with Pinocchio, at random states, for the arm "
-        f"without and with a {HAND_LOAD_KG:g} kg hand load.",
-        *notes,
+        f"without and with a {HAND_LOAD_KG:g} kg hand load. Pinocchio's model comes two ways: from the case's MJCF "
+        f"file through Pinocchio's parser ({PIN_PREFIX['mjcf']}.*: MuJoCo's compiler and algorithms against "
+        f"Pinocchio's), and from MuJoCo's compiled kinematic tree and inertias ({PIN_PREFIX['compiled']}.*: "
+        "MuJoCo's algorithms against Pinocchio's on MuJoCo's parameters).",
+        *dict.fromkeys(note for source in SOURCES for note in notes.get(source, ())),  # each note once
+        *(f"No {PIN_PREFIX[source]}.* rows: {why}." for source, why in skipped.items() if reason is None),
         "This check once found the hand load 0.5 m beyond the hand (MjSpec's unset ipos); bracemj.model places it "
         "at the hand.",
         "Pinocchio's rigid constrained forward dynamics (KKT, constraints C_i = 0 with their drift, normals and "

@@ -7,20 +7,34 @@ Eq. 1 solved for the normal forces from the torque actually applied,
 each brace (``mj_contactForce``) at the same state x_k (see :mod:`bracemj.validate.trace`).
 
 Why they differ, exactly. MuJoCo's solution satisfies
-:math:`M\ddot q = \tau + \text{passive} - \text{bias} + J_c^T f_n + Q_t` with :math:`Q_t` the
-generalized force of its contacts beyond the normal forces (friction). Multiplying by
+:math:`M\ddot q = \tau + \text{passive} - \text{bias} + J_c^T f_n + Q_t + g` with :math:`Q_t` the
+generalized force of its contacts beyond the normal forces (friction) and g what its
+constraint solver leaves of Newton's law when it stops at its tolerance (0 at convergence,
+:attr:`bracemj.validate.trace.Trace.b_gap_m_per_s2`). Multiplying by
 :math:`B = J_c M^{-1}`, adding the drift and subtracting Eq. 1
 (:math:`A f_{n,1} = a - B\tau`, :math:`A = M_c - B J_t^T K`, :math:`M_c = B J_c^T`):
 
 .. math::
-    f_n - f_{n,1} = A^{-1}\left[\ddot c - B Q_t - (M_c - A) f_n\right]
+    f_n - f_{n,1} = A^{-1}\left[\ddot c - B Q_t - (M_c - A) f_n - B g\right]
 
 - :math:`\ddot c_i = j_{ci}\ddot q + n_i^T\dot J_i\dot q + \dot r_i^T H_i \dot r_i` is brace i's
   acceleration through its surface, zero for the paper's rigid surface and small but nonzero
   in MuJoCo (its implicit time step and its soft contact, :mod:`bracemj.validate.soft_contact`);
 - :math:`-B Q_t - (M_c - A) f_n = -B(Q_t + J_t^T K f_n)` is the friction MuJoCo applies minus the
-  friction Eq. 1 assumes: all of MuJoCo's friction when K = 0 (sticking), the lever arm of the
-  pad's contact point below the site when a brace slides with K = mu.
+  friction Eq. 1 assumes: all of MuJoCo's friction when K = 0 (sticking); when a brace slides
+  with K = mu, the lever arm of the pad's contact point below the site and the direction of
+  MuJoCo's sliding friction. That acts at the contact point with magnitude mu f_n, against
+  :math:`u = (a_t + b v_t)/|a_t + b v_t|` (its soft elliptic cone,
+  :func:`bracemj.validate.trace.soft_friction_direction`) rather than against the slip
+  :math:`s = v_t/|v_t|` (Coulomb's law, the paper's). With
+  :math:`A_c = M_c - \mu B J_{cp}^T s` (j_t at the contact point, along the slip)
+
+  .. math::
+      f_n - A_c^{-1}(a - B\tau) = A_c^{-1}\left[\ddot c - B g + \mu f_n B J_{cp}^T (u - s)\right].
+
+  On a planar arm a_t and v_t lie on one tangent and u = s; on a 3-D arm whose slip turns
+  they differ by about :math:`|a_t \times v_t| / (b |v_t|^2)`, first order in the contact's
+  time constant (Coulomb's law is the stiff limit).
 
 Regimes (the case's braces, arm, trajectory and targets under the paper's law, Eqs. 23-25;
 only friction and set-points change):
@@ -53,8 +67,17 @@ SOFT_FRACTION_TOL = 1e-3
 
 #: Exact identities (Newton's law in MuJoCo's solution rearranged) close to round-off:
 #: forces of 30 N carry ~1e-14 N of double round-off times the conditioning of A (~10-100);
-#: 1e-9 N leaves four orders of margin and is far below any physical effect.
+#: 1e-9 N leaves four orders of margin and is far below any physical effect. Newton's law
+#: holds in MuJoCo's solution only as far as its constraint solver converged: stopped at its
+#: tolerance (relative cost improvement 1e-8) it can leave a gradient g of order
+#: sqrt(tolerance), 1.2e-4 N in the pusher's 10 s sticking run; the identities include that
+#: solver part, -A^-1 B g, and report it (``solver_fraction``).
 IDENTITY_TOL_N = 1e-9
+
+#: Unit vectors computed twice in double precision (MuJoCo's cone, the formula of
+#: :func:`bracemj.validate.trace.soft_friction_direction`) agree to ~1e-16 times the few
+#: operations between them; 1e-12 leaves four orders of margin.
+DIRECTION_TOL = 1e-12
 
 #: A contact force is on the friction cone when |f_t| >= (1 - this) mu f_n. MuJoCo's elliptic
 #: cone puts the sliding force on the cone to round-off.
@@ -77,6 +100,13 @@ STICK_MU = 0.5
 
 #: Surface and controller friction of the sliding regime [-].
 SLIDE_MU = 0.1
+
+#: The paper's sliding term K B J_t^T takes j_t at the braced site; MuJoCo's friction acts at the
+#: contact point, a pad radius away. With s the site's term and d the lever arm's correction
+#: (contact point's term - s), the site's model beats ignoring friction for certain when
+#: |d| < |s| / 2 (|f - f_K| ~ |d| against |f - f_0| ~ |s + d| >= |s| - |d|); above that, whether
+#: the paper's term helps depends on the case, and its check is reported only.
+LEVER_PREMISE_RATIO = 0.5
 
 #: The sliding regime's set-points: 0.03 m/s along the surface from 0.5 s.
 SLIDE = Slide(speed_m_per_s=0.03, start_s=0.5)
@@ -118,18 +148,30 @@ def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.solve(a, b[..., None])[..., 0]
 
 
-def residual_split(tr: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """MuJoCo-minus-Eq.-1 residual and its two exact parts, each (T, p) [N] (module docstring).
+def residual_split(tr: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """MuJoCo-minus-Eq.-1 residual and its three exact parts, each (T, p) [N] (module docstring).
 
     Returns:
-        (residual, soft part A^-1 c'', friction-model part -A^-1 (B Q_t + (M_c - A) f_n)).
+        (residual, soft part A^-1 c'', friction-model part -A^-1 (B Q_t + (M_c - A) f_n),
+        solver part -A^-1 B g: what MuJoCo's constraint solver leaves of Newton's law when it
+        stops at its tolerance, :attr:`~bracemj.validate.trace.Trace.b_gap_m_per_s2`).
     """
     a = tr.big_a_per_kg
     fn = np.nan_to_num(tr.fn_N)
     resid = tr.fn_N - tr.f_eq1_N
     soft = _solve(a, tr.normal_acc_m_per_s2)
     fric = -_solve(a, tr.b_qt_m_per_s2 + np.einsum("kij,kj->ki", tr.mc_per_kg - a, fn))
-    return resid, soft, fric
+    return resid, soft, fric, -_solve(a, tr.b_gap_m_per_s2)
+
+
+def _solver_check(prefix: str, tr: Trace, part: np.ndarray) -> Check:
+    """max |solver part| / f_nd over the braces, against :data:`SOFT_FRACTION_TOL`: MuJoCo's
+    solver must not move the forces at the resolution of the physical checks."""
+    value = float(np.max(np.abs(part) / tr.force_N)) if part.size else float("nan")
+    return Check(f"{prefix}.solver_fraction", "max |A^-1 B g| / f_nd over the braces, g = M qacc - qfrc_smooth - "
+                 "qfrc_constraint: what MuJoCo's constraint solver leaves of Newton's law at its tolerance (0 at "
+                 "convergence; the identity rows include it)", value, "-",
+                 tolerance=SOFT_FRACTION_TOL if part.size else None)
 
 
 def _window(tr: Trace, settle_s: float) -> np.ndarray:
@@ -184,10 +226,12 @@ def _force_axes(ax: Axes, tr: Trace) -> None:
 def frictionless(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
     """Frictionless surfaces: Eq. 1 with K = 0 is the paper's model; only the softness remains."""
     w = _window(tr, settle_s)
-    resid, soft, fric = residual_split(tr)
+    resid, soft, fric, solver = residual_split(tr)
     checks = _contact_checks("eq1.frictionless", tr, settle_s, required=True)
     checks += _per_brace("eq1.frictionless", "frictionless, Eq. 1", tr, resid[w], tol=SOFT_FRACTION_TOL)
-    checks.append(_identity("eq1.frictionless.identity_N", "residual - A^-1 c''", (resid - soft - fric)[w]))
+    checks += [_solver_check("eq1.frictionless", tr, solver[w]),
+               _identity("eq1.frictionless.identity_N", "residual - A^-1 c'' + A^-1 B g",
+                         (resid - soft - fric - solver)[w])]
     fig, (ax1, ax2) = new_figure(rows=2)
     for i, site in enumerate(tr.sites):
         ax1.plot(tr.t_s, tr.fn_N[:, i], label=f"{site}: MuJoCo")
@@ -222,7 +266,7 @@ def sticking(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
     p = len(tr.sites)
     ratio = np.linalg.norm(tr.ft_N, axis=-1) / (tr.mu * tr.fn_N)
     w = _window(tr, settle_s)
-    resid, soft, fric = residual_split(tr)
+    resid, soft, fric, solver = residual_split(tr)
     checks = _contact_checks("eq1.sticking", tr, settle_s, required=True)
     checks += [Check(f"eq1.sticking.{site}.cone_ratio_max", f"brace {site}: max |f_t| / (mu f_n) after the "
                      "transient: the contact sticks (strictly inside the friction cone)",
@@ -230,13 +274,14 @@ def sticking(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
                for i, site in enumerate(tr.sites)]
     checks += _per_brace("eq1.sticking.normal_only", "sticking, the paper's p x p Eq. 1 (K = 0)", tr, resid[w],
                          tol=None)
-    checks.append(_identity("eq1.sticking.normal_only.identity_N", "residual - A^-1 c'' + A^-1 B Q_t",
-                            (resid - soft - fric)[w]))
+    checks += [_solver_check("eq1.sticking", tr, solver[w]),
+               _identity("eq1.sticking.normal_only.identity_N", "residual - A^-1 c'' + A^-1 B Q_t + A^-1 B g",
+                         (resid - soft - fric - solver)[w])]
     applies = bool(np.isfinite(tr.fnt_pred_N[w]).all()) and w.any()
     r2 = tr.fnt_mujoco_N - tr.fnt_pred_N
     if applies:
         rows = _tangent_rows(tr)
-        explained = np.einsum("kij,kj->ki", tr.a_nt_inv_kg, tr.acc_nt_m_per_s2)
+        explained = np.einsum("kij,kj->ki", tr.a_nt_inv_kg, tr.acc_nt_m_per_s2 - tr.gap_nt_m_per_s2)
         checks += _per_brace("eq1.sticking.tangential", "sticking, Eq. 1 with each brace's tangent rows (normal)",
                              tr, r2[w][:, :p], tol=SOFT_FRACTION_TOL)
         for i, site in enumerate(tr.sites):
@@ -252,7 +297,7 @@ def sticking(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
                       "with the tangent rows / of the paper's normal-only form: the generalization must beat it",
                       rms2 / rms1, "-", tolerance=1.0),
             ]
-        checks.append(_identity("eq1.sticking.tangential.identity_N", "residual - A_2^-1 (J_2 qacc + drift_2)",
+        checks.append(_identity("eq1.sticking.tangential.identity_N", "residual - A_2^-1 (J_2 qacc + drift_2 - B_2 g)",
                                 (r2 - explained)[w]))
     if w.any() and np.max(ratio[w]) > STICK_RATIO_TOL:
         checks = _premise_not_met(checks, prefix="eq1.sticking.", why=f"at mu = {STICK_MU:g} a brace of this case "
@@ -295,7 +340,7 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
     settled = _time_since(~all_slide, tr.t_s) >= RECONTACT_TIMECONSTS * _contact_timeconst(tr)
     slides = in_window & all_slide & settled
     steady = bool(slides.any())  # else no step to check the sliding model on: figures only (nan)
-    resid, soft, fric = residual_split(tr)
+    resid, soft, fric, solver = residual_split(tr)
     a_times_f = np.einsum("kij,kj->ki", tr.big_a_per_kg, tr.f_eq1_N)          # = a - B tau
     f_k0 = _solve(tr.mc_per_kg, a_times_f)
     a_contact = tr.mc_per_kg - tr.b_jslip_per_kg * mu[:, None, :]
@@ -322,21 +367,55 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
     checks += _per_brace("eq1.sliding", f"sliding, Eq. 1 with K = mu = {SLIDE_MU:g}", tr, resid[slides], tol=None)
     _, rms_k = max_rms(resid[slides])
     _, rms_0 = max_rms((tr.fn_N - f_k0)[slides])
+    site_term = (tr.mc_per_kg - tr.big_a_per_kg)[slides]             # K B J_t^T at the site, K = mu
+    lever = (tr.b_jslip_per_kg * mu[:, None, :])[slides] - site_term  # + the pad's lever arm: at the contact point
+    lever_ratio = (max_rms(np.linalg.norm(lever, axis=(1, 2)))[1]
+                   / max_rms(np.linalg.norm(site_term, axis=(1, 2)))[1]) if steady else float("nan")
+    premise = steady and lever_ratio < LEVER_PREMISE_RATIO
     checks += [
         Check("eq1.sliding.k0_rms_N", "sliding, Eq. 1 with K = 0 (friction ignored): RMS residual over the braces",
               rms_0, "N"),
+        Check("eq1.sliding.lever_arm_ratio", "RMS |lever-arm part| / RMS |site term| of the sliding term mu B J_t^T: "
+              "how far the pad's contact point is from the site the paper's term assumes (below "
+              f"{LEVER_PREMISE_RATIO:g} the paper's term must help)", lever_ratio, "-"),
         Check("eq1.sliding.k_over_k0_rms", "RMS residual with K = mu / with K = 0: the paper's friction term must "
-              "help", rms_k / rms_0, "-", tolerance=1.0 if steady else None),
+              "help" + ("" if premise or not steady else f" (reported only: the lever-arm ratio {lever_ratio:.2g} is "
+                        f"above {LEVER_PREMISE_RATIO:g}, so the site's term need not beat ignoring friction)"),
+              rms_k / rms_0, "-", tolerance=1.0 if premise else None),
     ]
     checks += _per_brace("eq1.sliding.contact_point_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact "
                          "point (the lever arm included)", tr, (tr.fn_N - f_contact)[slides],
                          tol=SOFT_FRACTION_TOL if steady else None)
+    # MuJoCo's friction is mu f_n at the contact point, against its soft cone's direction u
+    # rather than the slip (trace.soft_friction_direction): the residual's direction part.
+    direction = _solve(a_contact, np.einsum("kij,kj->ki", tr.b_jfric_per_kg - tr.b_jslip_per_kg, mu * tr.fn_N))
+    coulomb = tr.fn_N - f_contact - _solve(a_contact, tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2)
+    for i, site in enumerate(tr.sites):
+        sel = slides_each[:, i] & in_window
+        checks += [
+            Check(f"eq1.sliding.{site}.friction_direction_law", f"brace {site}: max |f_t/|f_t| + u| over its sliding "
+                  "steps, u = (a_t + b v_t)/|a_t + b v_t| the direction MuJoCo's soft elliptic cone acts against "
+                  "(b = 2/(d_max t_c) from the contact's solref/solimp, a_t its J qacc): round-off only",
+                  float(np.max(tr.fric_dir_err[sel, i])) if sel.any() else float("nan"), "-",
+                  tolerance=DIRECTION_TOL if sel.any() else None),
+            Check(f"eq1.sliding.{site}.friction_slip_angle_max_rad", f"brace {site}: max angle between MuJoCo's "
+                  "friction and minus the contact point's slip over its sliding steps (0 where a_t and v_t lie "
+                  "on one tangent, as on a planar arm; about |a_t x v_t|/(b |v_t|^2) when the slip turns)",
+                  float(np.max(tr.fric_slip_angle_rad[sel, i])) if sel.any() else float("nan"), "rad"),
+        ]
     checks += [
-        _identity("eq1.sliding.contact_point_jt.identity_N", "residual - A_c^-1 c'' with j_t at the contact point: "
-                  "MuJoCo's sliding friction is mu f_n against the slip, at the contact point",
-                  (tr.fn_N - f_contact - _solve(a_contact, tr.normal_acc_m_per_s2))[slides]),
-        _identity("eq1.sliding.identity_N", "residual - A^-1 c'' + A^-1 (B Q_t + (M_c - A) f_n)",
-                  (resid - soft - fric)[slides]),
+        Check("eq1.sliding.contact_point_jt.direction_N", "max |A_c^-1 mu f_n B J_cp^T (u - s)| over the braces: the "
+              "part of the contact-point residual from MuJoCo's friction direction u differing from the slip s "
+              "(Coulomb's)", float(np.max(np.abs(direction[slides]))) if slides.any() else float("nan"), "N"),
+        Check("eq1.sliding.contact_point_jt.coulomb_identity_N", "max |residual - A_c^-1 (c'' - B g)| over the "
+              "braces: what remains if MuJoCo's friction were Coulomb's (against the slip); the direction part",
+              float(np.max(np.abs(coulomb[slides]))) if slides.any() else float("nan"), "N"),
+        _solver_check("eq1.sliding", tr, solver[slides]),
+        _identity("eq1.sliding.contact_point_jt.identity_N", "residual - A_c^-1 (c'' - B g + mu f_n B J_cp^T (u - s)) "
+                  "with j_t at the contact point: MuJoCo's sliding friction is mu f_n at the contact point, against "
+                  "its soft cone's direction u", (coulomb - direction)[slides]),
+        _identity("eq1.sliding.identity_N", "residual - A^-1 c'' + A^-1 (B Q_t + (M_c - A) f_n) + A^-1 B g",
+                  (resid - soft - fric - solver)[slides]),
     ]
     fig, (ax1, ax2, ax3) = new_figure(rows=3, height=2.6)
     t = np.where(slides, tr.t_s, np.nan)
@@ -385,10 +464,12 @@ def run(traces: dict[str, Trace], *, quick: bool) -> Section:
         "actually applied (qfrc_actuator) and compared with MuJoCo's normal force of the same state: the "
         "controller, qfrc_actuator, efc_force and mj_contactForce are read between mj_step1 and the end of "
         "mj_step2, before the integration's new state is evaluated.",
-        "The difference is exactly A^-1 (c'' - B Q_t - (M_c - A) f_n): the braces' accelerations through their "
-        "surfaces (zero on rigid surfaces; in MuJoCo mostly from the implicit step's h D term, first order in h, "
-        "plus the contacts' softness, see the next section) plus the friction MuJoCo applies minus the friction "
-        "Eq. 1 assumes. The identity rows check this decomposition to round-off.",
+        "The difference is exactly A^-1 (c'' - B Q_t - (M_c - A) f_n - B g): the braces' accelerations through "
+        "their surfaces (zero on rigid surfaces; in MuJoCo mostly from the implicit step's h D term, first order in "
+        "h, plus the contacts' softness, see the next section) plus the friction MuJoCo applies minus the friction "
+        "Eq. 1 assumes, plus what MuJoCo's constraint solver leaves of Newton's law when it stops at its tolerance "
+        "(g = M qacc - qfrc_smooth - qfrc_constraint, 0 at convergence; the solver_fraction rows). The identity "
+        "rows check this decomposition to round-off.",
         "Sticking: Eq. 13 (f_t = K f_n) describes sliding only; a held brace carries whatever tangential force the "
         "arm needs, and the normal-only form with K = 0 misses its coupling -A^-1 B Q_t into the normal directions. "
         "Adding each brace's tangent rows at its contact point (the tangential task's directions) removes it, "
@@ -396,7 +477,12 @@ def run(traces: dict[str, Trace], *, quick: bool) -> Section:
         "Sliding: with K = mu the paper's j_t is taken at the braced site (the controller's slip direction is the "
         "site's tangential velocity; below the stick speed of 1e-3 m/s K is off), while MuJoCo applies friction at "
         "the pad's contact point, a pad radius below the site; that lever arm is what remains. Taking j_t at the "
-        "contact point leaves only the soft-contact part again. The sliding residuals are taken over steady "
+        "contact point leaves the soft-contact part and, on a 3-D arm, the direction of MuJoCo's friction: its "
+        "soft elliptic cone acts against u = (a_t + b v_t)/|a_t + b v_t| (b = 2/(d_max t_c), a_t the contact "
+        "point's J qacc), not against the slip v_t, and the two differ where the slip turns (on a planar arm they "
+        "lie on one tangent and agree). The friction_direction_law rows check u against MuJoCo's force; the "
+        "direction_N row is that part of the residual, and the contact-point identity closes with it. "
+        "The sliding residuals are taken over steady "
         "sliding only: every brace on MuJoCo's cone and above the controller's stick speed, for the last "
         f"{RECONTACT_TIMECONSTS:g} contact time constants. While sliding, the soft contact's penetration (microns: "
         "the force law leaves the contact almost nothing to carry) can drift to zero and a pad leave its surface "

@@ -103,11 +103,21 @@ class Trace:
             through its surface, (T, p) [m/s^2] (0 on a rigid surface).
         b_qt_m_per_s2: B Q_t, with Q_t = qfrc_constraint - J_c^T f_n the generalized force of
             MuJoCo's contacts beyond the normal forces (its friction), (T, p) [m/s^2].
+        b_gap_m_per_s2: B g, with g = M qacc - qfrc_smooth - qfrc_constraint what MuJoCo's
+            constraint solver leaves of Newton's law when it stops at its tolerance (its cost's
+            gradient; 0 at convergence), (T, p) [m/s^2].
         slip_m_per_s: Tangential velocity of each pad's contact point, (T, p, 3) [m/s].
         site_speed_m_per_s: Tangential speed of each braced site, the controller's slip measure
             (its K is on above the brace's stick speed), (T, p) [m/s].
         b_jslip_per_kg: B J_s^T, with row i of J_s the contact point's Jacobian along its unit
             slip direction (zero while it does not slip), (T, p, p) [1/kg].
+        b_jfric_per_kg: B J_u^T, the same along the direction u_i against which MuJoCo's soft
+            elliptic cone puts the sliding friction (:func:`soft_friction_direction`; zero while
+            it does not slip), (T, p, p) [1/kg].
+        fric_dir_err: |f_t / |f_t| + u_i|, how far MuJoCo's friction direction is from
+            :func:`soft_friction_direction`'s, (T, p) [-] (nan without friction).
+        fric_slip_angle_rad: Angle between MuJoCo's friction and minus the slip, (T, p) [rad]
+            (nan without friction or slip).
         f_disc_N: Rigid prediction of MuJoCo's time stepping: Eq. 1 (K = 0) with M replaced
             by the implicit integrator's M + h D (D: total joint damping), (T, p) [N].
         fnt_pred_N: Normal + tangential rigid prediction (normal rows at the sites, tangent
@@ -115,6 +125,7 @@ class Trace:
             unless recorded with ``tangential_rows`` and every brace is in contact.
         fnt_mujoco_N: MuJoCo's forces along the same rows, (T, m) [N].
         acc_nt_m_per_s2: Actual acceleration along those rows, (T, m) [m/s^2].
+        gap_nt_m_per_s2: B_2 g along those rows (g as in ``b_gap_m_per_s2``), (T, m) [m/s^2].
         a_nt_inv_kg: Inverse of their A, (T, m, m) [kg].
         recon_err_N: max |(A + R)^-1 (a_ref - J qacc_smooth) - efc_force| over brace i's
             rows, the whole constraint system solved together, (T, p) [N].
@@ -140,13 +151,18 @@ class Trace:
     gap_m: np.ndarray
     normal_acc_m_per_s2: np.ndarray
     b_qt_m_per_s2: np.ndarray
+    b_gap_m_per_s2: np.ndarray
     slip_m_per_s: np.ndarray
     site_speed_m_per_s: np.ndarray
     b_jslip_per_kg: np.ndarray
+    b_jfric_per_kg: np.ndarray
+    fric_dir_err: np.ndarray
+    fric_slip_angle_rad: np.ndarray
     f_disc_N: np.ndarray
     fnt_pred_N: np.ndarray
     fnt_mujoco_N: np.ndarray
     acc_nt_m_per_s2: np.ndarray
+    gap_nt_m_per_s2: np.ndarray
     a_nt_inv_kg: np.ndarray
     recon_err_N: np.ndarray
     qpos_before: np.ndarray
@@ -306,10 +322,13 @@ class _Buffers:
             "t_s": z(n), "f_eq1_N": z((n, p)), "big_a_per_kg": z((n, p, p)), "mc_per_kg": z((n, p, p)),
             "in_contact": z((n, p), bool), "fn_N": nan(n, p), "ft_N": nan(n, p, 3), "mu": nan(n, p),
             "gap_m": z((n, p)),
-            "normal_acc_m_per_s2": z((n, p)), "b_qt_m_per_s2": z((n, p)), "slip_m_per_s": nan(n, p, 3),
+            "normal_acc_m_per_s2": z((n, p)), "b_qt_m_per_s2": z((n, p)), "b_gap_m_per_s2": z((n, p)),
+            "slip_m_per_s": nan(n, p, 3),
             "site_speed_m_per_s": z((n, p)),
-            "b_jslip_per_kg": z((n, p, p)), "f_disc_N": nan(n, p), "fnt_pred_N": nan(n, rows),
-            "fnt_mujoco_N": nan(n, rows), "acc_nt_m_per_s2": nan(n, rows), "a_nt_inv_kg": nan(n, rows, rows),
+            "b_jslip_per_kg": z((n, p, p)), "b_jfric_per_kg": z((n, p, p)), "fric_dir_err": nan(n, p),
+            "fric_slip_angle_rad": nan(n, p), "f_disc_N": nan(n, p), "fnt_pred_N": nan(n, rows),
+            "fnt_mujoco_N": nan(n, rows), "acc_nt_m_per_s2": nan(n, rows),
+            "gap_nt_m_per_s2": nan(n, rows), "a_nt_inv_kg": nan(n, rows, rows),
             "recon_err_N": nan(n, p), "energy_J": z((n, 2)),
         }
         for name in ("qpos_before", "qvel_before", "qvel_after", "qfrc_actuator", "qfrc_passive", "qfrc_constraint"):
@@ -369,11 +388,13 @@ class _Buffers:
         a["site_speed_m_per_s"][k] = np.linalg.norm(rdot - np.sum(rdot * nrm, axis=1, keepdims=True) * nrm, axis=1)
         a["normal_acc_m_per_s2"][k] = jc @ d.qacc + drift
         a["b_qt_m_per_s2"][k] = b_mat @ (d.qfrc_constraint - jc.T @ fn)
+        gap = _solver_gap(m, d)
+        a["b_gap_m_per_s2"][k] = b_mat @ gap
         cp_jac = self._contact_points(k, m, d, contacts, local, nrm, b_mat)
         if self.reconstruction and any(c is not None for c in contacts):
             a["recon_err_N"][k] = _reconstruct(m, d, self.ids, contacts)
         if self.tangential_rows and all(c is not None for c in contacts):
-            self._normal_tangential(k, m, d, jc, drift, pos, cp_jac, [d.contact[c].pos for c in contacts])
+            self._normal_tangential(k, m, d, jc, drift, pos, cp_jac, [d.contact[c].pos for c in contacts], gap)
 
     def _contact_points(self, k: int, m: mujoco.MjModel, d: mujoco.MjData, contacts: list[int | None],
                         local: np.ndarray, nrm: np.ndarray, b_mat: np.ndarray) -> np.ndarray:
@@ -398,10 +419,17 @@ class _Buffers:
             speed = float(np.linalg.norm(slip))
             if speed > 0.0:
                 a["b_jslip_per_kg"][k, :, i] = b_mat @ (slip / speed @ cp_jac[i])
+            if a["mu"][k, i] > 0.0 and speed > 0.0:
+                u = soft_friction_direction(m, con, nrm[i], v, cp_jac[i] @ d.qacc)
+                a["b_jfric_per_kg"][k, :, i] = b_mat @ (u @ cp_jac[i])
+                ft = a["ft_N"][k, i]
+                f_hat = ft / np.linalg.norm(ft)
+                a["fric_dir_err"][k, i] = float(np.linalg.norm(f_hat + u))
+                a["fric_slip_angle_rad"][k, i] = float(np.arccos(np.clip(-f_hat @ slip / speed, -1.0, 1.0)))
         return cp_jac
 
     def _normal_tangential(self, k: int, m: mujoco.MjModel, d: mujoco.MjData, jc: np.ndarray, drift: np.ndarray,
-                           pos: np.ndarray, cp_jac: np.ndarray, cp_pos: list[np.ndarray]) -> None:
+                           pos: np.ndarray, cp_jac: np.ndarray, cp_pos: list[np.ndarray], gap: np.ndarray) -> None:
         r"""Eq. 1 generalized to normal and tangential rows (sticking braces).
 
         .. math::
@@ -431,6 +459,60 @@ class _Buffers:
         a["fnt_pred_N"][k] = a2inv @ (small_a - b2 @ d.qfrc_actuator)
         a["fnt_mujoco_N"][k] = np.concatenate(meas)
         a["acc_nt_m_per_s2"][k] = j2 @ d.qacc + drift2
+        a["gap_nt_m_per_s2"][k] = b2 @ gap
+
+
+def _solver_gap(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+    """g = M qacc - qfrc_smooth - qfrc_constraint [N m], (nv,): Newton's law in MuJoCo's
+    solution, zero when its constraint solver has converged; at its tolerance (relative cost
+    improvement, 1e-8 by default) a Newton step can stop with g of order sqrt(tolerance)."""
+    m_qacc = np.zeros(m.nv)
+    mujoco.mj_mulM(m, d, m_qacc, d.qacc)
+    return m_qacc - d.qfrc_smooth - d.qfrc_constraint
+
+
+def soft_friction_direction(m: mujoco.MjModel, con, normal: np.ndarray, vel_m_per_s: np.ndarray,
+                            acc_m_per_s2: np.ndarray) -> np.ndarray:
+    r"""The unit direction u against which MuJoCo's elliptic cone puts a sliding contact's friction.
+
+    Coulomb's law puts it against the slip velocity v_t. MuJoCo's soft contact puts it against
+    the residual of its friction rows' reference acceleration, ``jar = J qacc - aref`` with
+    ``aref = -b v_t`` (the friction rows have no position term): on the cone (the solver's
+    middle zone, equal friction coefficients) the tangential force is
+    :math:`-\mu f_n\,\mathrm{jar}_t/|\mathrm{jar}_t|`, so
+
+    .. math::
+        u = \frac{a_t + b\,v_t}{|a_t + b\,v_t|},\qquad b = \frac{2}{d_{max}\,t_c},
+
+    with :math:`a_t` the tangential part of the contact point's J qacc (MuJoCo's constraint
+    acceleration, without the Jdot qdot term), :math:`t_c` the contact's solref time constant
+    (at least two time steps, MuJoCo's refsafe) and :math:`d_{max}` its solimp[1] (with
+    solref in MuJoCo's direct format (-stiffness, -damping), b = damping / d_max). u tends to
+    the slip direction as the contact stiffens (b grows) and equals it on a planar arm, whose
+    a_t and v_t lie on one tangent; on a 3-D arm whose slip turns they differ by an angle of
+    about |a_t x v_t| / (b |v_t|^2).
+
+    Args:
+        m: The model (time step, refsafe flag).
+        con: The ``MjContact`` (its mixed solref/solimp), frictional.
+        normal: Surface normal at the contact, (3,) [-].
+        vel_m_per_s: Contact point velocity (relative to the static surface), (3,) [m/s].
+        acc_m_per_s2: J qacc at the contact point, (3,) [m/s^2].
+
+    Returns:
+        u, (3,) [-].
+    """
+    timeconst, damping = con.solref
+    dmax = con.solimp[1]
+    if timeconst <= 0.0:  # MuJoCo's direct format (-stiffness, -damping)
+        b = -damping / dmax
+    else:
+        if not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_REFSAFE:
+            timeconst = max(timeconst, 2.0 * m.opt.timestep)
+        b = 2.0 / (dmax * timeconst)
+    jar = acc_m_per_s2 + b * vel_m_per_s
+    jar_t = jar - (jar @ normal) * normal
+    return jar_t / np.linalg.norm(jar_t)
 
 
 def _discrete_rigid(d: mujoco.MjData, jc: np.ndarray, drift: np.ndarray, mass_implicit: np.ndarray) -> np.ndarray:
