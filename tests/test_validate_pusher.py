@@ -22,8 +22,9 @@ from bracemj import mjcompat
 from bracemj.case import load_case
 from bracemj.validate import dynamics, eq1
 from bracemj.validate.common import RUNS
+from bracemj.validate.mujoco_contact import soft_friction_direction
 from bracemj.validate.pinocchio_arm import pinocchio_available
-from bracemj.validate.trace import record, soft_friction_direction
+from bracemj.validate.trace import record
 
 #: Sliding sphere: mass [kg], speed along x [m/s], push along y [N], friction [-].
 SPHERE_KG, SPEED_M_PER_S, PUSH_N, MU = 1.0, 1.0, 0.5, 0.5

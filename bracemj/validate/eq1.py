@@ -25,7 +25,7 @@ constraint solver leaves of Newton's law when it stops at its tolerance (0 at co
   with K = mu, the lever arm of the pad's contact point below the site and the direction of
   MuJoCo's sliding friction. That acts at the contact point with magnitude mu f_n, against
   :math:`u = (a_t + b v_t)/|a_t + b v_t|` (its soft elliptic cone,
-  :func:`bracemj.validate.trace.soft_friction_direction`) rather than against the slip
+  :func:`bracemj.validate.mujoco_contact.soft_friction_direction`) rather than against the slip
   :math:`s = v_t/|v_t|` (Coulomb's law, the paper's). With
   :math:`A_c = M_c - \mu B J_{cp}^T s` (j_t at the contact point, along the slip)
 
@@ -75,7 +75,7 @@ SOFT_FRACTION_TOL = 1e-3
 IDENTITY_TOL_N = 1e-9
 
 #: Unit vectors computed twice in double precision (MuJoCo's cone, the formula of
-#: :func:`bracemj.validate.trace.soft_friction_direction`) agree to ~1e-16 times the few
+#: :func:`bracemj.validate.mujoco_contact.soft_friction_direction`) agree to ~1e-16 times the few
 #: operations between them; 1e-12 leaves four orders of margin.
 DIRECTION_TOL = 1e-12
 
@@ -387,7 +387,7 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
                          "point (the lever arm included)", tr, (tr.fn_N - f_contact)[slides],
                          tol=SOFT_FRACTION_TOL if steady else None)
     # MuJoCo's friction is mu f_n at the contact point, against its soft cone's direction u
-    # rather than the slip (trace.soft_friction_direction): the residual's direction part.
+    # rather than the slip (mujoco_contact.soft_friction_direction): the residual's direction part.
     direction = _solve(a_contact, np.einsum("kij,kj->ki", tr.b_jfric_per_kg - tr.b_jslip_per_kg, mu * tr.fn_N))
     coulomb = tr.fn_N - f_contact - _solve(a_contact, tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2)
     for i, site in enumerate(tr.sites):

@@ -13,7 +13,7 @@ that the reading of its quantities is right; the two agree to round-off.
 
 (b) The residual of a rigid prediction has two sources. Eq. 1 is the continuous-time rigid
 limit; MuJoCo's ``implicitfast`` step advances the velocity with :math:`M + hD`, so its rigid
-limit is Eq. 1 with that matrix (:func:`bracemj.validate.trace._discrete_rigid`). Eq. 1's
+limit is Eq. 1 with that matrix (:func:`bracemj.validate.mujoco_contact.discrete_rigid`). Eq. 1's
 residual therefore falls in proportion to h (first-order integrator), while the residual of
 the discrete rigid prediction is the contacts' softness alone and falls as the contacts are
 stiffened (solref time constant, solimp impedance). The studies run the case's frictionless

@@ -34,6 +34,7 @@ from bracemj.case import Case
 from bracemj.controller import Command, PaperController, State
 from bracemj.loop import ClosedLoop
 from bracemj.model import Arm, build_model
+from bracemj.validate import mujoco_contact
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,10 +113,11 @@ class Trace:
         b_jslip_per_kg: B J_s^T, with row i of J_s the contact point's Jacobian along its unit
             slip direction (zero while it does not slip), (T, p, p) [1/kg].
         b_jfric_per_kg: B J_u^T, the same along the direction u_i against which MuJoCo's soft
-            elliptic cone puts the sliding friction (:func:`soft_friction_direction`; zero while
-            it does not slip), (T, p, p) [1/kg].
+            elliptic cone puts the sliding friction
+            (:func:`~bracemj.validate.mujoco_contact.soft_friction_direction`; zero while it does not
+            slip), (T, p, p) [1/kg].
         fric_dir_err: |f_t / |f_t| + u_i|, how far MuJoCo's friction direction is from
-            :func:`soft_friction_direction`'s, (T, p) [-] (nan without friction).
+            :func:`~bracemj.validate.mujoco_contact.soft_friction_direction`'s, (T, p) [-] (nan without friction).
         fric_slip_angle_rad: Angle between MuJoCo's friction and minus the slip, (T, p) [rad]
             (nan without friction or slip).
         f_disc_N: Rigid prediction of MuJoCo's time stepping: Eq. 1 (K = 0) with M replaced
@@ -359,7 +361,7 @@ class _Buffers:
         a, p = self.arrays, self.p
         a["f_eq1_N"][k] = loop.eq1_normal_force()
         a["big_a_per_kg"][k] = loop.command.A[0]
-        contacts = [_contact(d, ids) for ids in self.ids]
+        contacts = [mujoco_contact.active_contact(d, ids) for ids in self.ids]
         fn = np.zeros(p)
         local = np.zeros((p, 3))
         for i, c in enumerate(contacts):
@@ -378,7 +380,7 @@ class _Buffers:
         drift = np.einsum("pi,pi->p", nrm, st.brace_jdot_qvel[0]) + np.array(
             [b.surface.curvature_term(pos[i], rdot[i]) for i, b in enumerate(self.braces)])
         if self.discrete_rigid:
-            a["f_disc_N"][k] = _discrete_rigid(d, jc, drift,
+            a["f_disc_N"][k] = mujoco_contact.discrete_rigid(d, jc, drift,
                                                mjcompat.full_mass_matrix(m, d, self.mass) + self.h_damping)
         if self.forces_only:
             return
@@ -388,11 +390,11 @@ class _Buffers:
         a["site_speed_m_per_s"][k] = np.linalg.norm(rdot - np.sum(rdot * nrm, axis=1, keepdims=True) * nrm, axis=1)
         a["normal_acc_m_per_s2"][k] = jc @ d.qacc + drift
         a["b_qt_m_per_s2"][k] = b_mat @ (d.qfrc_constraint - jc.T @ fn)
-        gap = _solver_gap(m, d)
+        gap = mujoco_contact.solver_gap(m, d)
         a["b_gap_m_per_s2"][k] = b_mat @ gap
         cp_jac = self._contact_points(k, m, d, contacts, local, nrm, b_mat)
         if self.reconstruction and any(c is not None for c in contacts):
-            a["recon_err_N"][k] = _reconstruct(m, d, self.ids, contacts)
+            a["recon_err_N"][k] = mujoco_contact.reconstruct_forces(m, d, self.ids, contacts)
         if self.tangential_rows and all(c is not None for c in contacts):
             self._normal_tangential(k, m, d, jc, drift, pos, cp_jac, [d.contact[c].pos for c in contacts], gap)
 
@@ -420,7 +422,7 @@ class _Buffers:
             if speed > 0.0:
                 a["b_jslip_per_kg"][k, :, i] = b_mat @ (slip / speed @ cp_jac[i])
             if a["mu"][k, i] > 0.0 and speed > 0.0:
-                u = soft_friction_direction(m, con, nrm[i], v, cp_jac[i] @ d.qacc)
+                u = mujoco_contact.soft_friction_direction(m, con, nrm[i], v, cp_jac[i] @ d.qacc)
                 a["b_jfric_per_kg"][k, :, i] = b_mat @ (u @ cp_jac[i])
                 ft = a["ft_N"][k, i]
                 f_hat = ft / np.linalg.norm(ft)
@@ -460,107 +462,3 @@ class _Buffers:
         a["fnt_mujoco_N"][k] = np.concatenate(meas)
         a["acc_nt_m_per_s2"][k] = j2 @ d.qacc + drift2
         a["gap_nt_m_per_s2"][k] = b2 @ gap
-
-
-def _solver_gap(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
-    """g = M qacc - qfrc_smooth - qfrc_constraint [N m], (nv,): Newton's law in MuJoCo's
-    solution, zero when its constraint solver has converged; at its tolerance (relative cost
-    improvement, 1e-8 by default) a Newton step can stop with g of order sqrt(tolerance)."""
-    m_qacc = np.zeros(m.nv)
-    mujoco.mj_mulM(m, d, m_qacc, d.qacc)
-    return m_qacc - d.qfrc_smooth - d.qfrc_constraint
-
-
-def soft_friction_direction(m: mujoco.MjModel, con, normal: np.ndarray, vel_m_per_s: np.ndarray,
-                            acc_m_per_s2: np.ndarray) -> np.ndarray:
-    r"""The unit direction u against which MuJoCo's elliptic cone puts a sliding contact's friction.
-
-    Coulomb's law puts it against the slip velocity v_t. MuJoCo's soft contact puts it against
-    the residual of its friction rows' reference acceleration, ``jar = J qacc - aref`` with
-    ``aref = -b v_t`` (the friction rows have no position term): on the cone (the solver's
-    middle zone, equal friction coefficients) the tangential force is
-    :math:`-\mu f_n\,\mathrm{jar}_t/|\mathrm{jar}_t|`, so
-
-    .. math::
-        u = \frac{a_t + b\,v_t}{|a_t + b\,v_t|},\qquad b = \frac{2}{d_{max}\,t_c},
-
-    with :math:`a_t` the tangential part of the contact point's J qacc (MuJoCo's constraint
-    acceleration, without the Jdot qdot term), :math:`t_c` the contact's solref time constant
-    (at least two time steps, MuJoCo's refsafe) and :math:`d_{max}` its solimp[1] (with
-    solref in MuJoCo's direct format (-stiffness, -damping), b = damping / d_max). u tends to
-    the slip direction as the contact stiffens (b grows) and equals it on a planar arm, whose
-    a_t and v_t lie on one tangent; on a 3-D arm whose slip turns they differ by an angle of
-    about |a_t x v_t| / (b |v_t|^2).
-
-    Args:
-        m: The model (time step, refsafe flag).
-        con: The ``MjContact`` (its mixed solref/solimp), frictional.
-        normal: Surface normal at the contact, (3,) [-].
-        vel_m_per_s: Contact point velocity (relative to the static surface), (3,) [m/s].
-        acc_m_per_s2: J qacc at the contact point, (3,) [m/s^2].
-
-    Returns:
-        u, (3,) [-].
-    """
-    timeconst, damping = con.solref
-    dmax = con.solimp[1]
-    if timeconst <= 0.0:  # MuJoCo's direct format (-stiffness, -damping)
-        b = -damping / dmax
-    else:
-        if not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_REFSAFE:
-            timeconst = max(timeconst, 2.0 * m.opt.timestep)
-        b = 2.0 / (dmax * timeconst)
-    jar = acc_m_per_s2 + b * vel_m_per_s
-    jar_t = jar - (jar @ normal) * normal
-    return jar_t / np.linalg.norm(jar_t)
-
-
-def _discrete_rigid(d: mujoco.MjData, jc: np.ndarray, drift: np.ndarray, mass_implicit: np.ndarray) -> np.ndarray:
-    r"""Normal forces that keep the braces on rigid surfaces under MuJoCo's implicit step.
-
-    ``implicitfast`` advances the velocity with :math:`\tilde M = M + hD` in place of M (the
-    joint damping treated implicitly), so the rigid limit of the simulated arm is Eq. 1 (K = 0)
-    with :math:`\tilde B = J_c \tilde M^{-1}`:
-
-    .. math::
-        f = -(\tilde B J_c^T)^{-1}\left(\text{drift} + \tilde B\,(\tau + \text{passive} - \text{bias})\right).
-    """
-    b_tilde = np.linalg.solve(mass_implicit, jc.T).T
-    smooth = d.qfrc_actuator + d.qfrc_passive - d.qfrc_bias
-    return -np.linalg.solve(b_tilde @ jc.T, drift + b_tilde @ smooth)
-
-
-def _contact(d: mujoco.MjData, ids) -> int | None:
-    """Index of the active contact between a brace's pad and its surface, or None."""
-    for i in range(d.ncon):
-        pair = (d.contact.geom1[i], d.contact.geom2[i])
-        if ids.pad_geom in pair and ids.surface_geom in pair and d.contact.efc_address[i] >= 0:
-            return i
-    return None
-
-
-def _reconstruct(m: mujoco.MjModel, d: mujoco.MjData, ids, contacts: list[int | None]) -> np.ndarray:
-    r"""MuJoCo's soft forces rebuilt from its own quantities, the whole constraint system at once.
-
-    .. math::
-        f = (A + R)^{-1}\,(a_{ref} - J\,\ddot q_{smooth}),\qquad A = J M^{-1} J^T,
-
-    valid while every row is in the solver's quadratic regime (inside the friction cone; in a
-    planar arm also the rows MuJoCo labels CONE whose out-of-plane tangent row is zero).
-
-    Returns:
-        Per brace, the largest error over its contact's rows [N] (nan without contact).
-    """
-    jac = mjcompat.constraint_jacobian(m, d)
-    minv_jt = np.zeros_like(jac)
-    mjcompat.solve_mass(m, d, minv_jt, np.ascontiguousarray(jac))
-    nefc = jac.shape[0]
-    big_a = jac @ minv_jt.T + np.diag(d.efc_R[:nefc])
-    f = np.linalg.lstsq(big_a, d.efc_aref[:nefc] - jac @ d.qacc_smooth, rcond=None)[0]
-    err = np.abs(f - d.efc_force[:nefc])
-    out = np.full(len(contacts), np.nan)
-    for i, c in enumerate(contacts):
-        if c is not None:
-            adr, dim = int(d.contact.efc_address[c]), int(d.contact.dim[c])
-            out[i] = float(np.max(err[adr:adr + dim]))
-    return out
