@@ -2,19 +2,32 @@
 
     python benchmarks/bench_render.py [--duration 10] [--fps 30] [--width 640] [--height 480] [--repeats 3]
 
-The paper's case is simulated once and saved (``Result.save``). "render" is
-:func:`bracemj.render.render` of that saved run (``bracemj render --from DIR``: drawing, overlays,
-read-back, encoding, writing the MP4); "bare" is ``mujoco.Renderer`` drawing and reading back the
-same frames' states (q into MjData, ``mj_forward``, ``update_scene``, ``render``) with the same
-quality flags in this process, no overlays, no encoder. The OpenGL probe and the first context are
-paid once in a warm-up, outside the timings. Both are timed interleaved, median of ``--repeats``;
-the machine may be shared, so the ratio is the figure to compare (issue 12: goal <= 1.0, bar <= 1.3).
+The paper's case is simulated once and saved (``Result.save``). "bare" is ``mujoco.Renderer``
+drawing and reading back the clip's frames' states (q into MjData, ``mj_forward``,
+``update_scene``, ``render``, which also flips the picture as bracemj's frames are) at the same
+size with the same quality flags and free camera in this process, with its default rasterizer
+threads; no overlays, no encoder. Against it, timed interleaved, median of ``--repeats`` (the
+machine may be shared, so the ratios are the figures to compare; issue 12: goal <= 1.0, bar <= 1.3):
+
+- "command": ``python -m bracemj render --from DIR`` as a new process, start-up (Python, imports,
+  the OpenGL probe, the workers, ffmpeg) included;
+- "render()": :func:`bracemj.render.render` of the saved run in this process (probe done, modules
+  loaded), with the default workers and with ``workers=1``;
+- "per frame": render()'s time from its first frame to its last, per frame (the steady state,
+  start-up excluded: ``(render_s - first_frame_s) / (frames - 1)``), against bare's per frame.
+
+The CPU time of each render() (this process and its children: workers and ffmpeg) is printed too:
+divided by the CPUs it is the shortest wall time any spreading of that work could reach.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -49,6 +62,19 @@ def bare(q_rad: np.ndarray, *, model: mujoco.MjModel, camera: mujoco.MjvCamera, 
         return time.perf_counter() - t0
 
 
+def _cpu_s() -> float:
+    """CPU time [s] used so far by this process and its ended children."""
+    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                  resource.getrusage(resource.RUSAGE_CHILDREN)))
+
+
+def _timed(fn):
+    """(what ``fn()`` returns, its wall time [s], its CPU time [s])."""
+    c0, t0 = _cpu_s(), time.perf_counter()
+    value = fn()
+    return value, time.perf_counter() - t0, _cpu_s() - c0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description="bracemj render --from DIR vs bare Renderer, same frames",
                                      allow_abbrev=False)
@@ -59,33 +85,54 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     backend = gl_backend()
-    case = paper_case().replace(duration_s=args.duration)
     size = dict(fps=args.fps, width=args.width, height=args.height)
+    cli_size = [f"--{k}={v:g}" for k, v in size.items()]
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
+        case = paper_case().replace(duration_s=args.duration)
         result = simulate(case)
         result.save(run)
         out = Path(tmp) / "clip.mp4"
         report = render(source=run, out=out, **size)  # warm-up: probe, first context, ffmpeg
-        times = np.arange(frame_count(args.duration, args.fps)) / args.fps
+        frames = frame_count(args.duration, args.fps)
+        times = np.arange(frames) / args.fps
         q = result.series["q_rad"][frame_samples(result.series["t_s"], times)]
         model = build_model(case).model
         camera = report.framing.apply(mujoco.MjvCamera())
         quality = resolve_quality("auto", backend)
-        ren, bar = [], []
+        command = [sys.executable, "-m", "bracemj", "render", "--from", str(run), "--out", str(out), *cli_size]
+        timings = {key: [] for key in ("bare", "command", "render", "serial")}
+        cpu = {key: [] for key in ("render", "serial")}
+        steady = []
         for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            report = render(source=run, out=out, **size)
-            ren.append(time.perf_counter() - t0)
-            bar.append(bare(q, model=model, camera=camera, width=args.width, height=args.height, quality=quality))
-        r, b = statistics.median(ren), statistics.median(bar)
-        n = report.frames
-        print(f"OpenGL {backend.name}: {backend.renderer}; quality {quality.name}")
-        print(f"{args.duration:g} s clip, {n} frames of {args.width}x{args.height} at {args.fps:g} fps, "
+            timings["bare"].append(bare(q, model=model, camera=camera, width=args.width, height=args.height,
+                                        quality=quality))
+            timings["command"].append(_timed(lambda: subprocess.run(command, check=True, capture_output=True))[1])
+            for key, workers in (("render", None), ("serial", 1)):
+                done, wall, used = _timed(lambda w=workers: render(source=run, out=out, workers=w, **size))
+                timings[key].append(wall)
+                cpu[key].append(used)
+                if workers is None:
+                    steady.append((done.render_s - done.first_frame_s) / (frames - 1))
+        med = {key: statistics.median(v) for key, v in timings.items()}
+        cpus = {key: statistics.median(v) for key, v in cpu.items()}
+        b = med["bare"]
+        ncpu = os.cpu_count() or 1
+        workers = report.workers
+        print(f"OpenGL {backend.name}: {backend.renderer}; quality {quality.name}; {ncpu} CPUs; "
+              f"load {os.getloadavg()[0]:.2f}")
+        print(f"{args.duration:g} s clip, {frames} frames of {args.width}x{args.height} at {args.fps:g} fps, "
               f"median of {args.repeats}")
-        print(f"  bare Renderer, one process   {b:7.3f} s  ({b / n * 1e3:5.1f} ms/frame)")
-        print(f"  bracemj render --from DIR    {r:7.3f} s  ({r / n * 1e3:5.1f} ms/frame)")
-        print(f"  ratio render / bare {r / b:.2f}  (goal <= 1.0, bar <= 1.3)")
+        print(f"  bare Renderer, one process        {b:7.3f} s  ({b / frames * 1e3:5.1f} ms/frame)")
+        rows = (("bracemj render --from DIR", "command"), (f"render(), {workers} workers", "render"),
+                ("render(), workers=1", "serial"))
+        for label, key in rows:
+            extra = f", CPU {cpus[key]:6.3f} s" if key in cpus else ""
+            print(f"  {label:<33s}{med[key]:7.3f} s  ratio {med[key] / b:5.2f}{extra}")
+        per_frame = statistics.median(steady)
+        print(f"  per frame, {workers} workers: {per_frame * 1e3:5.1f} ms, ratio {per_frame / (b / frames):5.2f}")
+        print(f"  ratio command / bare {med['command'] / b:.2f}  (goal <= 1.0, bar <= 1.3); render()'s CPU "
+              f"/ {ncpu} CPUs / bare {cpus['render'] / ncpu / b:.2f} (the least any spreading could reach)")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ TOML (``bracemj cases`` lists the shipped ones).
 
 __version__ = "0.2.0"
 
-import importlib
+from bracemj.lazy import lazy_exports
 
 # Exports resolve on first use (PEP 562), so ``bracemj.__main__`` starts before the heavy imports
 # and a Ctrl-C during them exits like one during a run.
@@ -24,14 +24,7 @@ _EXPORTS = {
     "bracemj.simulate": ("Result", "simulate"),
     "bracemj.surfaces": ("Cylinder", "Plane", "Sphere"),
 }
-_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
-
-
-def __getattr__(name: str) -> object:
-    if name not in _MODULE_OF:
-        raise AttributeError(f"module 'bracemj' has no attribute {name!r}")
-    return getattr(importlib.import_module(_MODULE_OF[name]), name)
-
+__getattr__ = lazy_exports(__name__, _EXPORTS)
 
 __all__ = [
     "Brace",

@@ -41,6 +41,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="high: shadows, 4x MSAA, reflection; medium: 4x MSAA; low: none of them, a flat light "
                         "backdrop instead of the skybox; "
                         "auto (default): low on a software renderer (Mesa llvmpipe), else high")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="processes drawing the frames, each with its own OpenGL context, while this one encodes "
+                        "(default: one per CPU for clips of 90 frames or more, else 1; 1 draws here, which costs "
+                        "the least CPU on a busy machine); the pictures are the same")
     p.set_defaults(run=run_render)
 
     v = subparsers.add_parser(
@@ -67,17 +71,21 @@ def run_render(args: argparse.Namespace) -> int:
         case = None
     else:
         case = case_from_args(args)
+    if args.workers is not None and args.workers < 1:
+        raise_bad_input(f"--workers must be a whole number >= 1, got {args.workers}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ContactLostWarning)
         report = render(case, out=args.out, source=args.source, fps=args.fps, width=args.width, height=args.height,
-                        camera=args.camera, compare=args.compare, frames_dir=args.frames, quality=args.quality)
+                        camera=args.camera, compare=args.compare, frames_dir=args.frames, quality=args.quality,
+                        workers=args.workers)
     for w in caught:
         print(f"  note: {w.message}")
     print(f"wrote {report.path}: {report.frames} frames, {report.width}x{report.height} at {report.fps:g} fps "
           f"(OpenGL {report.backend.name}: {report.backend.renderer}; quality {report.quality.name}; "
           f"camera {report.camera})")
     first = "loading" if args.source is not None else "simulation"
-    print(f"  {first} {report.simulate_s:.2f} s, drawing and encoding {report.render_s:.2f} s wall time")
+    drawers = "this process" if report.workers == 1 else f"{report.workers} processes"
+    print(f"  {first} {report.simulate_s:.2f} s, drawing ({drawers}) and encoding {report.render_s:.2f} s wall time")
     if args.frames:
         print(f"  frames in {args.frames}/frame_00000.png ...")
     return 0

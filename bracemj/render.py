@@ -10,7 +10,9 @@ the Renderer draws and the overlays (:mod:`bracemj.overlay`) are added from the 
 brace targets move, ``--brace-optimizer``, shows the move). So the video shows exactly the run
 whose figures ``bracemj simulate`` reports (E_sum and f_n are the recorded values, not
 recomputed), physics and frame rate are independent, ``--compare`` has one time base for both
-runs, and this module holds no physics.
+runs, and this module holds no physics. Clips of :data:`MIN_PARALLEL_FRAMES` frames or more are
+drawn by one process per CPU (:func:`draw_workers`), each with its own OpenGL context, into a
+ring of frames in shared memory while this process encodes; they are the same pictures.
 
 Every panel is drawn with the braced case's model (a free run has the same joints; only
 surfaces, pads and sensors differ, and nothing is simulated while drawing), so a free panel
@@ -27,6 +29,7 @@ take this process down, and uses the first that opens a context.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import functools
@@ -41,6 +44,7 @@ import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -65,7 +69,6 @@ from bracemj.overlay import (
     surface_normals,
     text_line,
 )
-from bracemj.simulate import simulate
 
 #: Substrings of ``GL_RENDERER`` (lower case) that mark a CPU rasterizer.
 SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software")
@@ -91,8 +94,11 @@ AUTO_CAMERA = "auto"
 SERIES_FILE, SUMMARY_FILE = "timeseries.npz", "summary.json"
 #: Clips with fewer frames are drawn in this process (see :func:`draw_workers`).
 MIN_PARALLEL_FRAMES = 90
-#: Frames a drawing worker takes at a time (fewer round trips; each worker's frames stay in order).
-WORKER_CHUNK_FRAMES = 4
+#: Frames in flight per drawing worker: the slots of the shared frame ring (see :func:`_draw_frames`).
+RING_FRAMES_PER_WORKER = 4
+#: Where the frame ring's file lives when the folder exists (Linux's shared memory, a tmpfs; else
+#: the temporary folder).
+SHARED_MEMORY_DIR = "/dev/shm"
 #: The series a saved run must hold to be drawn.
 DRAWN_SERIES = ("t_s", "q_rad", "hand_m", "target_m", "brace_m", "normal_force_N", "energy_J")
 
@@ -428,97 +434,191 @@ class _Replay:
 
 
 @dataclasses.dataclass(frozen=True)
-class _DrawSpec:
-    """Everything needed to draw any frame of a render, in this or another process (picklable).
+class _Look:
+    """What every frame of a render shares, known before the runs are (picklable and small).
 
     Attributes:
         drawn: The case whose model draws every panel (the braced one; see the module docstring).
-        runs: The recorded runs, one per panel (only :data:`DRAWN_SERIES` kept).
-        camera: A camera id of the drawn model, or the free camera.
+        panels: Panels side by side (2 with ``compare``).
         quality: The preset.
         width: Panel width [px].
         height: Height [px].
     """
 
     drawn: Case
-    runs: tuple[Recording, ...]
-    camera: int | Framing
+    panels: int
     quality: Quality
     width: int
     height: int
+
+    @property
+    def frame_shape(self) -> tuple[int, int, int]:
+        """(height, panels x width, 3) of a frame [px]."""
+        return self.height, self.width * self.panels, 3
+
+
+@dataclasses.dataclass(frozen=True)
+class _DrawSpec:
+    """The rest of what any frame of a render needs, in this or another process (picklable).
+
+    Attributes:
+        runs: The recorded runs, one per panel (only :data:`DRAWN_SERIES` kept).
+        camera: A camera id of the drawn model, or the free camera.
+    """
+
+    runs: tuple[Recording, ...]
+    camera: int | Framing
+
+
+class _Canvas:
+    """The drawn model and one Renderer (an OpenGL context) per panel."""
+
+    def __init__(self, look: _Look, stack: contextlib.ExitStack, *, arm: Arm | None = None) -> None:
+        self.look = look
+        self.arm = build_model(look.drawn) if arm is None else arm
+        w, h = look.width, look.height
+        mjcompat.prepare_offscreen(self.arm.model, width=w, height=h, samples=look.quality.samples)
+        self.renderers = [stack.enter_context(mujoco.Renderer(self.arm.model, h, w, font_scale=TEXT_FONT))
+                          for _ in range(look.panels)]
 
 
 class _Painter:
     """Every panel of a frame side by side, one Renderer per panel (each needs frames in increasing
     order: the hand's trail is replayed up to each frame's sample)."""
 
-    def __init__(self, spec: _DrawSpec, stack: contextlib.ExitStack, *, arm: Arm | None = None) -> None:
-        arm = build_model(spec.drawn) if arm is None else arm
-        w, h = spec.width, spec.height
-        mjcompat.prepare_offscreen(arm.model, width=w, height=h, samples=spec.quality.samples)
-        self.replays = [
-            _Replay(arm, run, stack.enter_context(mujoco.Renderer(arm.model, h, w, font_scale=TEXT_FONT)),
-                    camera=spec.camera, quality=spec.quality)
-            for run in spec.runs
-        ]
-        self.width = w
-        self.frame = np.empty((h, w * len(spec.runs), 3), np.uint8)
-        self._panel = np.empty((h, w, 3), np.uint8)
+    def __init__(self, canvas: _Canvas, spec: _DrawSpec) -> None:
+        look = canvas.look
+        self.replays = [_Replay(canvas.arm, run, r, camera=spec.camera, quality=look.quality)
+                        for run, r in zip(spec.runs, canvas.renderers, strict=True)]
+        self.width = look.width
+        self._panel = np.empty((look.height, look.width, 3), np.uint8)
 
-    def draw(self, ks: Sequence[int]) -> tuple[np.ndarray, list[np.ndarray]]:
-        """The frame showing sample ``ks[i]`` in panel i (a buffer reused by the next call), and the
-        normal forces its arrows draw, per panel (p,) [N]."""
-        forces = []
+    def draw(self, ks: Sequence[int], out: np.ndarray) -> list[np.ndarray]:
+        """Draw the frame showing sample ``ks[i]`` in panel i into ``out`` (height, panels x width,
+        3) uint8; returns the normal forces its arrows draw, per panel (p,) [N]."""
         w = self.width
+        if len(self.replays) == 1:  # straight into ``out``, no copy
+            return [self.replays[0].draw(int(ks[0]), out).normal_force_N]
+        forces = []
         for i, (rep, k) in enumerate(zip(self.replays, ks, strict=True)):
             forces.append(rep.draw(int(k), self._panel).normal_force_N)
-            self.frame[:, i * w:(i + 1) * w] = self._panel
-        return self.frame, forces
+            out[:, i * w:(i + 1) * w] = self._panel
+        return forces
 
 
-#: This worker process's painter (:func:`_worker_start`).
-_WORKER: dict[str, _Painter] = {}
+def _frame_ring(path: str, *, slots: int, shape: tuple[int, int, int], mode: str) -> np.ndarray:
+    """(slots, *shape) uint8 frames in the file ``path``, mapped into memory (shared by every
+    process that maps it)."""
+    return np.memmap(path, dtype=np.uint8, mode=mode, shape=(slots, *shape))
 
 
-def _worker_start(spec_file: str, backend: str) -> None:
+#: This worker process's canvas (:func:`_worker_start`), painter and frame ring (its first job).
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_start(channel) -> None:
+    look, backend = channel.get()  # sent by _Workers.begin once the OpenGL probe has answered
     # One rasterizer thread per worker: the workers are the parallelism (Mesa llvmpipe reads this).
     os.environ["LP_NUM_THREADS"] = "1"
     mjcompat.use_gl_backend(backend)
-    with open(spec_file, "rb") as f:
-        spec = pickle.load(f)
-    _WORKER["painter"] = _Painter(spec, contextlib.ExitStack())
+    _WORKER["canvas"] = _Canvas(look, contextlib.ExitStack())
 
 
-def _worker_draw(ks: tuple[int, ...]) -> tuple[np.ndarray, list[np.ndarray]]:
-    frame, forces = _WORKER["painter"].draw(ks)
-    return frame.copy(), forces
+def _worker_draw(job: _Job) -> list[np.ndarray]:
+    if "painter" not in _WORKER:
+        with open(job.spec_file, "rb") as f:
+            _WORKER["painter"] = _Painter(_WORKER["canvas"], pickle.load(f))
+        shape = _WORKER["canvas"].look.frame_shape
+        _WORKER["ring"] = _frame_ring(job.ring_file, slots=job.slots, shape=shape, mode="r+")
+    return _WORKER["painter"].draw(job.ks, _WORKER["ring"][job.slot])
 
 
-def _draw_frames(spec: _DrawSpec, arm: Arm, samples: list[np.ndarray], *, workers: int, backend: str,
+@dataclasses.dataclass(frozen=True)
+class _Job:
+    """One frame for a worker: the render's spec and frame ring (files), the ring's slot to draw
+    into and the sample each panel shows."""
+
+    spec_file: str
+    ring_file: str
+    slots: int
+    slot: int
+    ks: tuple[int, ...]
+
+
+class _Workers:
+    """A pool of drawing processes, started first thing, so that they import while this process
+    probes OpenGL, and build the model and open their contexts (:meth:`begin`) while it loads,
+    simulates and frames the run.
+
+    Args:
+        workers: How many.
+        stack: Closes (terminates) the pool.
+    """
+
+    def __init__(self, workers: int, *, stack: contextlib.ExitStack) -> None:
+        import multiprocessing
+
+        context = multiprocessing.get_context("spawn")
+        self.count = workers
+        self._channel = context.SimpleQueue()
+        # Spawned, not forked: a fresh interpreter per worker, no GL state inherited. Ctrl-C reaches
+        # the whole process group; the workers start with SIGINT ignored (kept across exec, and Python
+        # then installs no handler), so only this process reports it, even while a worker still
+        # imports. The start-up message holds no data, the look (a case: a few kB, less than a pipe's
+        # buffer) follows through the channel and the recordings through a file named in each job
+        # (see _draw_frames), so this process never waits (deaf to Ctrl-C) for a worker to read.
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            self.pool = stack.enter_context(context.Pool(workers, initializer=_worker_start,
+                                                         initargs=(self._channel,)))
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+    def begin(self, look: _Look, *, backend: str) -> None:
+        """Tell every worker what to draw with and which OpenGL backend (``MUJOCO_GL``) to use."""
+        for _ in range(self.count):
+            self._channel.put((look, backend))
+
+
+def _draw_frames(look: _Look, spec: _DrawSpec, arm: Arm, samples: list[np.ndarray], *, pool: _Workers | None,
                  stack: contextlib.ExitStack) -> Iterator[tuple[np.ndarray, list[np.ndarray]]]:
-    """Each frame in order, drawn here (``workers`` 1) or by that many processes, each with its own
-    OpenGL context, while this process encodes."""
-    jobs = list(zip(*(k.tolist() for k in samples), strict=True))
-    if workers == 1:
-        painter = _Painter(spec, stack, arm=arm)
-        return (painter.draw(ks) for ks in jobs)
-    import multiprocessing
+    """Each frame in order (a buffer valid until the next one) and its arrows' normal forces, drawn
+    here (``pool`` None) or by the pool's processes, each with its own OpenGL context, while this
+    process encodes.
 
-    # Spawned, not forked: a fresh interpreter per worker, no GL state inherited. Ctrl-C reaches the
-    # whole process group; the workers start with SIGINT ignored (kept across exec, and Python then
-    # installs no handler), so only this process reports it, even while a worker still imports. The
-    # recordings go through a file: the start-up message stays small, so this process does not wait
-    # (deaf to Ctrl-C) for the workers to read it.
+    The workers draw into a ring of :data:`RING_FRAMES_PER_WORKER` frames per worker in shared
+    memory and return only the forces: frame j goes to slot j mod slots, and frame j + slots is
+    handed out once frame j has been taken (the caller is done with a frame when it asks for the
+    next)."""
+    jobs = list(zip(*(k.tolist() for k in samples), strict=True))
+    shape = look.frame_shape
+    if pool is None:
+        painter = _Painter(_Canvas(look, stack, arm=arm), spec)
+        frame = np.empty(shape, np.uint8)
+        for ks in jobs:
+            yield frame, painter.draw(ks, frame)
+        return
+    folder = SHARED_MEMORY_DIR if os.path.isdir(SHARED_MEMORY_DIR) else None
     spec_file = stack.enter_context(tempfile.NamedTemporaryFile(prefix="bracemj-render-", suffix=".pickle"))
     pickle.dump(spec, spec_file)
     spec_file.flush()
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(
-            workers, initializer=_worker_start, initargs=(spec_file.name, backend)))
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    return pool.imap(_worker_draw, jobs, chunksize=WORKER_CHUNK_FRAMES)
+    slots = min(len(jobs), RING_FRAMES_PER_WORKER * pool.count)
+    ring_file = stack.enter_context(tempfile.NamedTemporaryFile(prefix="bracemj-frames-", dir=folder))
+    ring_file.truncate(slots * math.prod(shape))
+    ring = _frame_ring(ring_file.name, slots=slots, shape=shape, mode="r+")
+    pending: collections.deque = collections.deque()
+
+    def hand_out(j: int) -> None:
+        job = _Job(spec_file.name, ring_file.name, slots, j % slots, jobs[j])
+        pending.append(pool.pool.apply_async(_worker_draw, (job,)))
+
+    for j in range(slots):
+        hand_out(j)
+    for j in range(len(jobs)):
+        forces = pending.popleft().get()
+        yield ring[j % slots], forces
+        if j + slots < len(jobs):
+            hand_out(j + slots)
 
 
 def draw_workers(frames: int) -> int:
@@ -548,6 +648,8 @@ class RenderReport:
             (p = 0 for a free run).
         simulate_s: Wall time of the simulations, or of loading the saved run [s].
         render_s: Wall time of drawing and encoding the frames [s].
+        first_frame_s: The part of ``render_s`` until the first frame was drawn (the framing and
+            the drawing processes' start-up left after the simulation or loading) [s].
         workers: Processes that drew the frames (1: this one).
     """
 
@@ -566,6 +668,7 @@ class RenderReport:
     normal_force_N: tuple[np.ndarray, ...]
     simulate_s: float
     render_s: float
+    first_frame_s: float
     workers: int
 
 
@@ -694,31 +797,37 @@ def render(
     drawn = arms[0] if drawn_case is cases[0] else build_model(drawn_case)
     cam = resolve_camera(drawn, camera)
     _mkdirs([out.parent] + ([] if frames_dir is None else [frames_dir]))
-    backend = gl_backend()
-    preset = resolve_quality(quality, backend)
-    configure_ffmpeg()
-
-    t0 = time.perf_counter()
-    if source is None:
-        runs = [Recording(r.case, r.series) for r in (simulate(c, arm=arm) for c, arm in zip(cases, arms, strict=True))]
-    else:
-        runs = [loaded]
-    t1 = time.perf_counter()
-
     n = frame_count(case.duration_s, fps)
     times = np.arange(n) / fps
-    samples = [frame_samples(run.series["t_s"], times) for run in runs]
-    framing = None if cam is not None else _framing(drawn, case, runs, samples, aspect=width / height)
-    forces = [np.zeros((n, run.series["normal_force_N"].shape[1])) for run in runs]
-    spec = _DrawSpec(drawn=drawn_case,
-                     runs=tuple(Recording(r.case, {k: r.series[k] for k in DRAWN_SERIES}) for r in runs),
-                     camera=framing if cam is None else cam, quality=preset, width=width, height=height)
     workers = draw_workers(n) if workers is None else workers
     with contextlib.ExitStack() as stack:
+        pool = None if workers == 1 else _Workers(workers, stack=stack)
+        backend = gl_backend()
+        preset = resolve_quality(quality, backend)
+        look = _Look(drawn=drawn_case, panels=len(cases), quality=preset, width=width, height=height)
+        if pool is not None:
+            pool.begin(look, backend=backend.name)
+        configure_ffmpeg()
+        t0 = time.perf_counter()
+        if source is None:
+            from bracemj.simulate import simulate  # here: the drawing workers and --from do without its imports
+
+            runs = [Recording(r.case, r.series)
+                    for r in (simulate(c, arm=arm) for c, arm in zip(cases, arms, strict=True))]
+        else:
+            runs = [loaded]
+        t1 = time.perf_counter()
+        samples = [frame_samples(run.series["t_s"], times) for run in runs]
+        framing = None if cam is not None else _framing(drawn, case, runs, samples, aspect=width / height)
+        forces = [np.zeros((n, run.series["normal_force_N"].shape[1])) for run in runs]
+        spec = _DrawSpec(runs=tuple(Recording(r.case, {k: r.series[k] for k in DRAWN_SERIES}) for r in runs),
+                         camera=framing if cam is None else cam)
         tmp = stack.enter_context(atomic_path(out))
         writer = stack.enter_context(_video_writer(tmp, shape=(height, width * len(runs)), fps=fps))
-        frames = _draw_frames(spec, drawn, samples, workers=workers, backend=backend.name, stack=stack)
+        frames = _draw_frames(look, spec, drawn, samples, pool=pool, stack=stack)
         for j, (frame, drawn_forces) in enumerate(frames):
+            if j == 0:
+                t_first = time.perf_counter()
             for i, f in enumerate(drawn_forces):
                 forces[i][j] = f
             writer.add_image(frame)
@@ -729,5 +838,5 @@ def render(
         path=out, frames=n, width=width * len(runs), height=height, fps=fps, backend=backend, quality=preset,
         camera=AUTO_CAMERA if cam is None else camera_names(drawn)[cam], framing=framing, results=tuple(runs),
         frame_times_s=times, samples=tuple(samples), normal_force_N=tuple(forces), simulate_s=load_s + t1 - t0,
-        render_s=t2 - t1, workers=workers,
+        render_s=t2 - t1, first_frame_s=t_first - t1, workers=workers,
     )

@@ -31,6 +31,7 @@ from bracemj.errors import ContactLostWarning
 from bracemj.model import build_model
 from bracemj.render import (
     AUTO_CAMERA,
+    RING_FRAMES_PER_WORKER,
     GLBackend,
     RenderError,
     configure_ffmpeg,
@@ -477,7 +478,8 @@ def test_unknown_camera_lists_the_valid_names_and_writes_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("opts", [["--width", "641"], ["--fps", "0"], ["--out", "arm.avi"], ["--cam", "side"]])
+@pytest.mark.parametrize("opts", [["--width", "641"], ["--fps", "0"], ["--out", "arm.avi"], ["--cam", "side"],
+                                  ["--workers", "0"]])
 def test_bad_options_exit_2_with_one_line(tmp_path, opts):
     args = ["render", "--duration", "0.1", "--out", str(tmp_path / "x.mp4"), *opts]
     done = _cli(args, cwd=tmp_path)
@@ -565,6 +567,8 @@ def test_frames_drawn_by_worker_processes_equal_those_drawn_here(saved):
     assert direct.workers == 1  # a 10-frame clip is drawn in this process
     report, stills = _render_small(tmp, "workers", source=tmp / "run", workers=2)
     assert report.workers == 2
+    # More frames than the shared ring's slots: slots are drawn into again after their frame was taken.
+    assert report.frames > RING_FRAMES_PER_WORKER * report.workers
     np.testing.assert_array_equal(stills, direct_stills)  # each worker replays the trail up to its frames
     np.testing.assert_array_equal(report.normal_force_N[0], direct.normal_force_N[0])
 

@@ -17,14 +17,20 @@ Modules, in the order the data flows:
 use it); e.g. ``run_sweep([case.replace_brace(0, force_N=f) for f in (10, 20)], cache_dir="c")``.
 """
 
-from bracemj.sweep.compare import comparison_markdown, comparison_rows
-from bracemj.sweep.grid import MAX_RUNS, STATUSES, Grid, parse_values, sweep_status
-from bracemj.sweep.optimum import TrueOptimum, true_optima
-from bracemj.sweep.report import SweepReport, sweep
-from bracemj.sweep.runner import SweepCancelled, SweepRun, run_sweep
-from bracemj.sweep.table import GridOptimum, csv_columns, grid_optima, read_csv
-from bracemj.sweep.vary import Axis, FieldPath, Fields, VaryGrid, parse_axis
-from bracemj.sweep.vary_report import VaryReport, vary_sweep
+from bracemj.lazy import lazy_exports
+
+# Resolved on first use: ``bracemj.sweep.grid`` (the CLI's parser needs it) stays light, without
+# scipy and the figures.
+__getattr__ = lazy_exports(__name__, {
+    "bracemj.sweep.compare": ("comparison_markdown", "comparison_rows"),
+    "bracemj.sweep.grid": ("MAX_RUNS", "STATUSES", "Grid", "parse_values", "sweep_status"),
+    "bracemj.sweep.optimum": ("TrueOptimum", "true_optima"),
+    "bracemj.sweep.report": ("SweepReport", "sweep"),
+    "bracemj.sweep.runner": ("SweepCancelled", "SweepRun", "run_sweep"),
+    "bracemj.sweep.table": ("GridOptimum", "csv_columns", "grid_optima", "read_csv"),
+    "bracemj.sweep.vary": ("Axis", "FieldPath", "Fields", "VaryGrid", "parse_axis"),
+    "bracemj.sweep.vary_report": ("VaryReport", "vary_sweep"),
+})
 
 __all__ = [
     "MAX_RUNS",
