@@ -37,8 +37,9 @@ import numpy as np
 
 from bracemj import mjcompat
 from bracemj.case import paper_case
+from bracemj.gl import gl_backend, resolve_quality
 from bracemj.model import build_model
-from bracemj.render import frame_count, frame_samples, gl_backend, render, resolve_quality
+from bracemj.render import frame_count, frame_samples, render
 from bracemj.simulate import simulate
 
 

@@ -10,7 +10,8 @@ from bracemj.cli import add_case_arguments, case_from_args, raise_bad_input
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``bracemj render`` and ``bracemj view``."""
-    from bracemj.render import AUTO_CAMERA, QUALITY_CHOICES
+    from bracemj.gl import QUALITY_CHOICES
+    from bracemj.render import AUTO_CAMERA
 
     p = subparsers.add_parser(
         "render", allow_abbrev=False, help="simulate (or load a saved run) and write an H.264 MP4 (offscreen)",

@@ -46,9 +46,9 @@ from bracemj.case import SETTLE_TIME_S, Case, load_case
 from bracemj.cli import _Parser
 from bracemj.errors import BracemjError, ContactLostWarning
 from bracemj.formulation import initial_data, trajectory_reachable
+from bracemj.gl import RenderError, gl_backend
 from bracemj.loop import ClosedLoop
 from bracemj.model import build_model
-from bracemj.render import RenderError, gl_backend
 from bracemj.simulate import Result, simulate
 
 #: The cases this experiment is about (the shipped ones beside ``paper``).

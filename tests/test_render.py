@@ -25,21 +25,12 @@ import numpy as np
 import pytest
 
 from bracemj import overlay
-from bracemj import render as render_module
 from bracemj.case import Brace, Case, Trajectory, paper_case
 from bracemj.errors import ContactLostWarning
+from bracemj.gl import GLBackend, RenderError, gl_backend, resolve_quality
 from bracemj.model import build_model
-from bracemj.render import (
-    AUTO_CAMERA,
-    RING_FRAMES_PER_WORKER,
-    GLBackend,
-    RenderError,
-    configure_ffmpeg,
-    frame_count,
-    gl_backend,
-    render,
-    resolve_quality,
-)
+from bracemj.painter import RING_FRAMES_PER_WORKER
+from bracemj.render import AUTO_CAMERA, configure_ffmpeg, frame_count, render
 from bracemj.surfaces import Plane
 
 # One short compare clip, checked frame by frame. 320 x 240 panels keep it fast; the
@@ -332,7 +323,7 @@ def test_free_panel_shows_the_table_as_a_ghost(clip):
     # Over the backdrop MuJoCo blends a translucent plane's two faces, each with opacity a:
     # a T + (1 - a) (a T + (1 - a) B) = (1 - (1 - a)^2) T + (1 - a)^2 B; 8-bit levels of ~200
     # quantize the ratio to 0.005, the median skips the free arm's pixels.
-    a = render_module.GHOST_ALPHA
+    a = overlay.GHOST_ALPHA
     expected = (1.0 - (1.0 - a) ** 2) * r[table] + (1.0 - a) ** 2 * backdrop
     assert np.median(free[..., 0][table] / expected) == pytest.approx(1.0, abs=0.02)
     # ... unlike an opaque table (ratio 1 to the braced panel's T, which is darker than B).
@@ -506,7 +497,7 @@ def test_a_broken_egl_falls_back_to_osmesa(backend):
     # glvnd finds no EGL vendor library here, so EGL cannot initialize; OSMesa is untouched.
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL")}
     env["__EGL_VENDOR_LIBRARY_FILENAMES"] = "/nonexistent/egl_vendor.json"
-    code = "from bracemj.render import gl_backend; print(gl_backend().name)"
+    code = "from bracemj.gl import gl_backend; print(gl_backend().name)"
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120,
                           check=False)
     assert done.returncode == 0, done.stderr

@@ -63,7 +63,7 @@ def test_render_draws_the_arm_moving(tmp_path):
     """0.5 s at 30 fps reads back as 15 frames; the arm moves, so the first and last differ."""
     import mediapy
 
-    from bracemj.render import RenderError, gl_backend
+    from bracemj.gl import RenderError, gl_backend
 
     try:
         gl_backend()
