@@ -14,20 +14,26 @@ Grids:
   y = 0.8, 0.9, 1.0 m at z = 0.5 m x elbow targets y = 0.2:1.0:0.05 m;
 - ``six-link``: the shipped case ``six-link-two-braces`` (the six-link arm with elbow and wrist
   braced on the table), 32 runs: elbow targets y = 0.55:0.7:0.05 m x wrist targets
-  y = 1.15:1.3:0.05 m x loads 0 and 0.5 kg.
+  y = 1.15:1.3:0.05 m x loads 0 and 0.5 kg;
+- ``pusher``: the shipped case ``pusher`` (7 dofs, a posture task), the 49-run grid of
+  ``experiments/pusher_brace_sweep.py`` (elevation x azimuth of the circle's axis about the
+  braced elbow).
 
 Run::
 
-    python benchmarks/bench_sweep.py                          # both grids, 30 s runs
+    python benchmarks/bench_sweep.py                          # every grid, 30 s runs
     python benchmarks/bench_sweep.py --grid paper --duration 5
 
-The issue's target for the paper grid is a ratio of at most 1.4.
+The issues' targets: a ratio of at most 1.4 for the paper grid (issue 8), 1.5 for the pusher's
+(issue 9).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -66,7 +72,16 @@ def six_link_grid(duration_s: float) -> list[Case]:
             for load in SIX_LOADS_KG for ye in SIX_ELBOW_Y_M for yw in SIX_WRIST_Y_M]
 
 
-GRIDS = {"paper": paper_grid, "six-link": six_link_grid}
+def pusher_grid(duration_s: float) -> list[Case]:
+    """The pusher's 7 x 7 grid of circle axes (``experiments/pusher_brace_sweep.py``'s ``grid``)."""
+    path = Path(__file__).resolve().parents[1] / "experiments" / "pusher_brace_sweep.py"
+    spec = importlib.util.spec_from_file_location("pusher_brace_sweep", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return [c.replace(duration_s=duration_s) for _, _, c in module.grid(load_case(module.CASE))]
+
+
+GRIDS = {"paper": paper_grid, "six-link": six_link_grid, "pusher": pusher_grid}
 _STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
 
 

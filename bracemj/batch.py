@@ -8,7 +8,7 @@ advanced with ``step(stage=mjSTAGE_VEL)``, which leaves the position- and veloci
 quantities current at the new state, as ``mj_step1`` does. From the bound fields the engine
 builds the controller's :class:`~bracemj.controller.State`:
 
-- M^-1 applied to rows by MuJoCo's own factorization ``qLD`` (:func:`bracemj.mjcompat.mass_ld_solver`);
+- M^-1 applied to rows by MuJoCo's own factorization ``qLD`` (:func:`bracemj.mjcompat.mass_ld_kernel_solver`);
 - h + g + D qdot = ``qfrc_bias`` - ``qfrc_passive``;
 - each site's translational Jacobian and J̇ q̇ from ``cdof``, ``cdof_dot``, ``subtree_com`` and
   ``site_xpos`` (:func:`site_jacobians`, the formulas of MuJoCo's ``mj_jac`` and ``mj_jacDot``
@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
-from bracemj import mjcompat
+from bracemj import kernels, mjcompat
 from bracemj.case import Case, resolve_mjcf
 from bracemj.controller import State
 from bracemj.errors import CaseError, ModelError
@@ -187,52 +187,15 @@ def site_jacobians(chain: np.ndarray, *, cdof: np.ndarray, cdof_dot: np.ndarray,
         qvel: (n, nv) [rad/s or m/s].
 
     Returns:
-        (J (n, S, 3, nv) [m/rad], J̇ q̇ (n, S, 3) [m/s^2]).
+        (J (n, S, 3, nv) [m/rad], J̇ q̇ (n, S, 3) [m/s^2]), computed by
+        :func:`bracemj.kernels.site_jacobians`.
     """
-    # Components first and runs last, so that every operation runs over the long run axis.
-    offset = _runs_last(site_pos - tree_com, (2, 1, 0))                             # (3, S, n)
-    axes, axes_dot = _runs_last(cdof, (2, 1, 0)), _runs_last(cdof_dot, (2, 1, 0))     # (6, nv, n)
-    mask = chain[:, :, None]                                                        # (S, nv, 1)
-    jac = (axes[3:, None] + _cross(axes[:3, None], offset[:, :, None])) * mask       # (3, S, nv, n)
-    along = mask * _runs_last(qvel, (1, 0))                                         # (S, nv, n)
-    vel = np.einsum("cin,sin->csn", axes, along)                                    # (W, V), (6, S, n)
-    acc = np.einsum("cin,sin->csn", axes_dot, along)                                # (W', V')
-    pdot = vel[3:] + _cross(vel[:3], offset)
-    jdot_qvel = acc[3:] + _cross(acc[:3], offset) + _cross(vel[:3], pdot)
-    return _runs_last(jac, (3, 1, 0, 2)), _runs_last(jdot_qvel, (2, 1, 0))
-
-
-def _runs_last(x: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
-    """``x`` with its axes permuted, as a contiguous array."""
-    return np.ascontiguousarray(x.transpose(axes))
-
-
-#: Component orders of a x b = a[_NEXT] b[_PREV] - a[_PREV] b[_NEXT] (as ``mju_cross``).
-_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the first axis (components), broadcast over the others."""
-    return a[_NEXT] * b[_PREV] - a[_PREV] * b[_NEXT]
-
-
-def solve_mass_rows(solve: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray], qld: np.ndarray,
-                    qld_diag_inv: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """M^-1 applied to k rows per run, by MuJoCo's factorization (no inverse formed).
-
-    Args:
-        solve: :func:`bracemj.mjcompat.mass_ld_solver` of the runs' model layout.
-        qld: Bound ``qLD``, (n, nM).
-        qld_diag_inv: Bound ``qLDiagInv``, (n, nv).
-        rows: (n, k, nv) right-hand sides.
-
-    Returns:
-        x with M x_j = rows_j for each run and row, (n, k, nv).
-    """
-    n, k, nv = rows.shape
-    if k > 1:
-        qld, qld_diag_inv = np.repeat(qld, k, axis=0), np.repeat(qld_diag_inv, k, axis=0)
-    return solve(qld, qld_diag_inv, rows.reshape(n * k, nv)).reshape(n, k, nv)
+    n, ns, nv = qvel.shape[0], chain.shape[0], qvel.shape[1]
+    jac, jdot_qvel = np.empty((n, ns, 3, nv)), np.empty((n, ns, 3))
+    c = np.ascontiguousarray
+    kernels.site_jacobians(c(chain, dtype=float), c(cdof), c(cdof_dot), c(tree_com), c(site_pos), c(qvel), jac,
+                           jdot_qvel)
+    return jac, jdot_qvel
 
 
 # --- the engine ------------------------------------------------------------------------------
@@ -281,7 +244,7 @@ class BatchEngine:
         self.n, self.nv, self.p = len(self.cases), model.nv, len(case0.active_braces)
         self.steps, self.h = case0.steps, case0.timestep_s
         self.chain = dof_chains(model, brace_site_ids(case0, arm0))
-        self._solve = mjcompat.mass_ld_solver(model)
+        self._solve = mjcompat.mass_ld_kernel_solver(model)
         self._motor = motor_constants(self.arms)
         self._found = np.array([b.contact.start for b in arm0.braces], dtype=int)   # then the normal force
         shape = (self.n, self.p, 3)
@@ -295,8 +258,12 @@ class BatchEngine:
 
     def _make_groups(self, nthread: int) -> list[_Group]:
         by_layout: dict[tuple, list[int]] = {}
+        layouts: dict[int, tuple] = {}   # by model: many runs share one compiled arm
         for i, arm in enumerate(self.arms):
-            by_layout.setdefault(layout_key(arm.model), []).append(i)
+            key = layouts.get(id(arm.model))
+            if key is None:
+                key = layouts[id(arm.model)] = layout_key(arm.model)
+            by_layout.setdefault(key, []).append(i)
         groups = []
         for sims in by_layout.values():
             b = mjbatch.Batch(self.arms[sims[0]].model, len(sims), nthread, persistent=True)
@@ -399,7 +366,7 @@ class BatchEngine:
 
     def _solve_rows(self, rows: np.ndarray) -> np.ndarray:
         """M^-1 applied to rows (m, k, nv) of the live runs."""
-        return solve_mass_rows(self._solve, *self._qld, rows)
+        return self._solve(*self._qld, rows)
 
     def _set_live(self, acc: RunningSummary) -> None:
         """Stop stepping and controlling the runs that ``acc`` marks diverged."""

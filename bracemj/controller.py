@@ -22,7 +22,9 @@ it and H_i its curvature (:mod:`bracemj.surfaces`):
 where J_t holds t_i^T J_i with t_i the unit slip direction of a sliding brace (zero while it
 sticks, :data:`bracemj.case.STICK_SPEED_M_PER_S`), and l is the sum of the tasks' J^T e
 (:mod:`bracemj.tasks`). B B^T is solved by factorization, never inverted. For the free arm,
-tau = l.
+tau = l. The arithmetic runs in the compiled kernels of :mod:`bracemj.kernels` (loops over the
+batch axis); this class holds the law's constants and the steps that depend on Python objects
+(curved surfaces, tasks that evaluate themselves).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bracemj import kernels
 from bracemj.case import Case
 from bracemj.errors import CaseError
 from bracemj.surfaces import Surface
@@ -131,11 +134,11 @@ class PaperController:
                  n_sites: int) -> None:
         self.braced = braced
         self.surfaces = tuple(surfaces)
-        self.force_N = np.asarray(force_N, dtype=float)
-        self.friction_K = np.asarray(friction_K, dtype=float)
-        self.stick_speed_m_per_s = np.asarray(stick_speed_m_per_s, dtype=float)
+        self.force_N = _contiguous(force_N)
+        self.friction_K = _contiguous(friction_K)
+        self.stick_speed_m_per_s = _contiguous(stick_speed_m_per_s)
         self.tasks = tuple(tasks)
-        self.voltage_gain_V_per_Nm = np.asarray(voltage_gain_V_per_Nm, dtype=float)
+        self.voltage_gain_V_per_Nm = _contiguous(voltage_gain_V_per_Nm)
         self.n_sites = n_sites
         p = len(self.surfaces) if braced else 0
         self._flat = all(s.flat for s in self.surfaces)
@@ -146,23 +149,28 @@ class PaperController:
         self._k = w_tasks.shape[0]
         self._k_hand = linear[0].axes.shape[0]
         sizes = [t.site_weights(n_sites).shape[0] for t in linear]
-        self._kp = np.hstack([np.repeat(t.kp_N_per_m[:, None], k, axis=1) for t, k in zip(linear, sizes, strict=True)])
-        self._kd = np.hstack([np.repeat(t.kd_Ns_per_m[:, None], k, axis=1) for t, k in zip(linear, sizes, strict=True)])
+        self._kp, self._kd = (_contiguous(np.hstack([np.repeat(g[:, None], k, axis=1) for g, k in zip(gains, sizes,
+                                                                                                     strict=True)]))
+                              for gains in ([t.kp_N_per_m for t in linear], [t.kd_Ns_per_m for t in linear]))
         terms = [t.reference_terms() for t in linear]
-        self._x0, self._xu, self._xv, self._vu, self._vv = (np.hstack([t[j] for t in terms]) for j in range(5))
+        self._x0, self._xu, self._xv, self._vu, self._vv = (_contiguous(np.hstack([t[j] for t in terms]))
+                                                            for j in range(5))
         hand = linear[0]
-        self._omega = hand.omega_rad_per_s[:, None]
-        self._c3 = hand.center_m
-        self._u3 = hand.radius_m[:, None] * hand.u
-        self._v3 = hand.radius_m[:, None] * hand.v
-        self._w_pos = w_tasks.T.copy()
+        self._omega = _contiguous(hand.omega_rad_per_s)
+        self._c3 = _contiguous(hand.center_m)
+        self._u3 = _contiguous(hand.radius_m[:, None] * hand.u)
+        self._v3 = _contiguous(hand.radius_m[:, None] * hand.v)
+        self._w_pos = _contiguous(w_tasks.T)
         self._normals = np.asarray([s.normal for s in self.surfaces]) if self._flat and p else None
+        n = self.force_N.shape[0]
         if self._normals is not None:
             w_c = np.zeros((p, 3 * n_sites))
             for i, nrm in enumerate(self._normals):
                 w_c[i, 3 * (1 + i): 3 * (2 + i)] = nrm
             w_tasks = np.vstack([w_tasks, w_c])
-        self._w = w_tasks
+            self._normals_n = np.broadcast_to(self._normals, (n, p, 3)).copy()   # writable: one kernel type
+            self._zero_curvature = np.zeros((n, p))
+        self._w = _contiguous(w_tasks)
 
     @classmethod
     def for_cases(cls, cases: Sequence[Case], *, tasks: Sequence[Task], voltage_gain_V_per_Nm: np.ndarray
@@ -201,83 +209,55 @@ class PaperController:
         return np.stack([s.normal_at(brace_pos_m[:, i]) for i, s in enumerate(self.surfaces)], axis=1)
 
     def __call__(self, state: State, solve_mass: MassSolver) -> Command:
-        """One evaluation of the law at ``state``."""
+        """One evaluation of the law at ``state`` (the arithmetic: :mod:`bracemj.kernels`)."""
         n, nv = state.qvel.shape
-        k, p = self._k, self.p
-        jac = state.site_jac.reshape(n, 3 * self.n_sites, nv)
-        rows_all = np.matmul(self._w, jac)                                    # task rows, then J_c on planes
-        rows = rows_all[:, :k]
-        qv = state.qvel[:, :, None]
-        # Linear tasks: e = K_p (x_d - x) + K_d (v_d - v) along their rows, l = R^T e.
-        wt = self._omega * state.time_s
-        c, s = np.cos(wt), np.sin(wt)
-        diff = self._x0 + c * self._xu + s * self._xv - state.site_pos_m.reshape(n, -1) @ self._w_pos
-        e = self._kp * diff + self._kd * (c * self._vv - s * self._vu - np.matmul(rows, qv)[..., 0])
-        l_linear = np.matmul(e[:, None, :], rows)[:, 0]
-        l = l_linear
-        target = self._c3 + c * self._u3 + s * self._v3
-        dh = diff[:, : self._k_hand]
-        err = np.sqrt((dh * dh).sum(axis=1))
-        rdot = None
-        if self._general or not self._flat or self._sliding:
-            rdot = np.matmul(state.site_jac, qv[:, None])[..., 0]                # (n, S, 3)
+        k, p, s3 = self._k, self.p, 3 * self.n_sites
+        site_jac = _contiguous(state.site_jac)
+        qvel = _contiguous(state.qvel)
+        rows_all = np.empty((n, self._w.shape[0], nv))
+        e, l, target, err, rdot = np.empty((n, k)), np.empty((n, nv)), np.empty((n, 3)), np.empty(n), np.empty((n, s3))
+        kernels.task_terms(self._w, self._w_pos, self._k_hand, site_jac.reshape(n, s3, nv),
+                           _contiguous(state.site_pos_m).reshape(n, s3), qvel, float(state.time_s), self._omega,
+                           self._x0, self._xu, self._xv, self._vu, self._vv, self._kp, self._kd, self._c3, self._u3,
+                           self._v3, rows_all, e, l, target, err, rdot)
+        rdot = rdot.reshape(n, self.n_sites, 3)
         if self._general:
-            prior = rows
-            for task in self._general:
+            prior = rows_all[:, :k]
+            for i, task in enumerate(self._general):
                 rows_g, e_g = task.evaluate(state, rdot, prior)
-                l = l + np.matmul(e_g[:, None, :], rows_g)[:, 0]
-                prior = np.concatenate([prior, rows_g], axis=1)
+                # Rows None: a joint-space task, rows I and e a joint torque.
+                l = l + (e_g if rows_g is None else np.matmul(e_g[:, None, :], rows_g)[:, 0])
+                if i + 1 < len(self._general):
+                    prior = np.concatenate([prior, _identity(n, nv) if rows_g is None else rows_g], axis=1)
         if not p:
-            tau = l
-            return Command(tau, self.voltage_gain_V_per_Nm * tau, np.zeros((n, 0, nv)), np.zeros((n, 0)),
-                           np.zeros((n, 0, 0)), np.zeros(n, dtype=int), target, err)
+            return Command(l, self.voltage_gain_V_per_Nm * l, np.zeros((n, 0, nv)), np.zeros((n, 0)),
+                           np.zeros((n, 0, 0)), np.zeros(n, dtype=np.int64), target, err)
         if self._normals is not None:
-            nrm = self._normals
-            jc = rows_all[:, k:]
-            normal_acc = (state.brace_jdot_qvel * nrm).sum(axis=-1)
+            nrm, curvature, jc_rows, k0 = self._normals_n, self._zero_curvature, rows_all, k
         else:
-            nrm = self.normals(state.site_pos_m[:, 1:])
-            jc = np.matmul(nrm[:, :, None, :], state.site_jac[:, 1:])[:, :, 0]
-            normal_acc = np.sum(nrm * state.brace_jdot_qvel, axis=-1) + self._curvature(state.site_pos_m[:, 1:],
-                                                                                       rdot[:, 1:])
-            rows_all = np.concatenate([rows, jc], axis=1)
-        b = solve_mass(jc)
-        b_rows = np.matmul(b, np.swapaxes(rows_all, 1, 2))                      # B R^T and B J_c^T, (n, p, k + p)
-        big_a = b_rows[:, :, k:]
-        if self._sliding:
-            big_a = big_a - self._sliding_term(b, state, nrm, rdot)
-        a = np.matmul(b, state.bias[:, :, None])[..., 0] - normal_acc
-        b_l = np.matmul(b_rows[:, :, :k], e[:, :, None])[..., 0]
-        if self._general:
-            b_l = np.matmul(b, (l - l_linear)[:, :, None])[..., 0] + b_l
-        rhs = a - np.matmul(big_a, self.force_N[:, :, None])[..., 0] - b_l
-        bbt = np.matmul(b, np.swapaxes(b, 1, 2))
-        rank_b = rank(jc, state.site_jac[:, 1:])
-        full = rank_b == p
-        if p == 1:
-            with np.errstate(divide="ignore", invalid="ignore"):  # B = 0 is caught by rank_b
-                sol = rhs / bbt[:, 0]
-        elif full.all():
-            sol = np.linalg.solve(bbt, rhs[..., None])[..., 0]
-        else:  # a brace lost force controllability: no force law for that run (NaN torque)
-            sol = np.full_like(rhs, np.nan)
-            sol[full] = np.linalg.solve(bbt[full], rhs[full][..., None])[..., 0]
-        tau = l + np.matmul(sol[:, None, :], b)[:, 0]
-        return Command(tau, self.voltage_gain_V_per_Nm * tau, b, a, big_a, rank_b, target, err)
-
-    def _sliding_term(self, b: np.ndarray, state: State, nrm: np.ndarray, rdot: np.ndarray) -> np.ndarray:
-        """B J_t^T K, (n, p, p) [1/kg]: J_t rows t_i^T J_i of sliding braces (zero while sticking)."""
-        v = rdot[:, 1:]
-        nrm = np.broadcast_to(nrm, v.shape)
-        tangential = v - np.sum(v * nrm, axis=-1, keepdims=True) * nrm
-        speed = np.linalg.norm(tangential, axis=-1, keepdims=True)
-        sliding = speed > self.stick_speed_m_per_s[:, None]
-        t = np.divide(tangential, speed, out=np.zeros_like(tangential), where=sliding)
-        jt = np.matmul(t[:, :, None, :], state.site_jac[:, 1:])[:, :, 0]        # (n, p, nv)
-        return np.matmul(b, np.swapaxes(jt, 1, 2)) * self.friction_K[:, None, :]
+            nrm = _contiguous(self.normals(state.site_pos_m[:, 1:]))
+            jc_rows, k0 = _contiguous(np.matmul(nrm[:, :, None, :], state.site_jac[:, 1:])[:, :, 0]), 0
+            curvature = _contiguous(self._curvature(state.site_pos_m[:, 1:], rdot[:, 1:]))
+        b = _contiguous(solve_mass(jc_rows[:, k0:]))
+        tau, volt, a = np.empty((n, nv)), np.empty((n, nv)), np.empty((n, p))
+        big_a, rank_b = np.empty((n, p, p)), np.empty(n, dtype=np.int64)
+        kernels.force_law(b, jc_rows, k0, l, _contiguous(state.bias), _contiguous(state.brace_jdot_qvel), nrm,
+                          curvature, self.force_N, self.friction_K, self._sliding, self.stick_speed_m_per_s, rdot,
+                          site_jac, RANK_RTOL, self.voltage_gain_V_per_Nm, tau, volt, a, big_a, rank_b)
+        return Command(tau, volt, b, a, big_a, rank_b, target, err)
 
     def _curvature(self, pos: np.ndarray, rdot: np.ndarray) -> np.ndarray:
         return np.stack([s.curvature_term(pos[:, i], rdot[:, i]) for i, s in enumerate(self.surfaces)], axis=1)
+
+
+def _identity(n: int, nv: int) -> np.ndarray:
+    """Rows I of a joint-space task for n runs, (n, nv, nv)."""
+    return np.broadcast_to(np.eye(nv), (n, nv, nv))
+
+
+def _contiguous(x: np.ndarray) -> np.ndarray:
+    """``x`` as a C-contiguous float64 array (itself if it is one): what the kernels take."""
+    return np.ascontiguousarray(x, dtype=float)
 
 
 def rank(jc: np.ndarray, brace_jac: np.ndarray) -> np.ndarray:
@@ -291,12 +271,9 @@ def rank(jc: np.ndarray, brace_jac: np.ndarray) -> np.ndarray:
         jc: J_c, (n, p, nv) [m/rad].
         brace_jac: The brace sites' translational Jacobians, (n, p, 3, nv) [m/rad].
     """
-    scale_sq = (brace_jac * brace_jac).sum(axis=(2, 3)).max(axis=1)
-    if jc.shape[1] == 1:
-        sv_sq = (jc * jc).sum(axis=2)
-    else:
-        sv_sq = np.clip(np.linalg.eigvalsh(np.matmul(jc, np.swapaxes(jc, 1, 2))), 0.0, None)
-    return (sv_sq > RANK_RTOL**2 * scale_sq[:, None]).sum(axis=1)
+    out = np.empty(jc.shape[0], dtype=np.int64)
+    kernels.rank(_contiguous(jc), _contiguous(brace_jac), RANK_RTOL, out)
+    return out
 
 
 def eq1_normal_force(command: Command, *, applied_torque_Nm: np.ndarray) -> np.ndarray:

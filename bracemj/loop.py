@@ -49,9 +49,10 @@ class ClosedLoop:
         m = arm.model
         nv = m.nv
         self._sites = brace_site_ids(case, arm)
+        self._site_index = np.asarray(self._sites)
         self._jac = np.zeros((1, len(self._sites), 3, nv))
         self._jacdot = np.zeros((len(case.braces), 3, nv))
-        self._bodies = [int(m.site_bodyid[s]) for s in self._sites]
+        self._bind_views()
         self._warnings = mjcompat.warning_counts(self.data)
         self._braced_controller = self.controller
         self._own_model = False
@@ -61,9 +62,18 @@ class ClosedLoop:
 
     def _solve(self, rows: np.ndarray) -> np.ndarray:
         """M^-1 applied to rows (1, k, nv) with MuJoCo's factorization of the current state."""
-        out = np.empty_like(rows, dtype=float)
-        mujoco.mj_solveM(self.arm.model, self.data, out[0], np.ascontiguousarray(rows[0]))
-        return out
+        rhs = np.ascontiguousarray(rows[0], dtype=float)
+        out = np.empty(rhs.shape)
+        mujoco.mj_solveM(self.arm.model, self.data, out, rhs)
+        return out[None]
+
+    def _bind_views(self) -> None:
+        """The per-site arguments of ``mj_jacSite`` and ``mj_jacDot``, taken once: views of this
+        loop's buffers and of ``data`` (whose memory stays put for its life)."""
+        m, d = self.arm.model, self.data
+        self._jac_args = [(self._jac[0, k], site) for k, site in enumerate(self._sites)]
+        self._jacdot_args = [(self._jacdot[i], d.site_xpos[site], int(m.site_bodyid[site]))
+                             for i, site in enumerate(self._sites[1:])]
 
     def state(self) -> State:
         """The controller's view of the current data (after ``mj_step1`` or ``mj_forward``).
@@ -71,22 +81,14 @@ class ClosedLoop:
         Its ``site_jac`` is this loop's buffer, overwritten by the next call; the other arrays
         are copies."""
         m, d = self.arm.model, self.data
-        jac = self._jac
-        for k, site in enumerate(self._sites):
-            mujoco.mj_jacSite(m, d, jac[0, k], None, site)
-        for i in range(len(self._jacdot)):
-            site = self._sites[1 + i]
-            mujoco.mj_jacDot(m, d, self._jacdot[i], None, d.site_xpos[site], self._bodies[1 + i])
-        qvel = d.qvel[None].copy()
-        return State(
-            time_s=float(d.time),
-            qpos=d.qpos[None].copy(),
-            qvel=qvel,
-            bias=(d.qfrc_bias - d.qfrc_passive)[None],
-            site_pos_m=d.site_xpos[self._sites][None],
-            site_jac=jac,
-            brace_jdot_qvel=(self._jacdot @ qvel[0])[None],
-        )
+        for jac, site in self._jac_args:
+            mujoco.mj_jacSite(m, d, jac, None, site)
+        for jacdot, pos, body in self._jacdot_args:
+            mujoco.mj_jacDot(m, d, jacdot, None, pos, body)
+        qvel = d.qvel.copy()
+        # Positional, and ndarray methods rather than numpy functions: a few hundred ns each per step.
+        return State(float(d.time), d.qpos.copy()[None], qvel[None], (d.qfrc_bias - d.qfrc_passive)[None],
+                     d.site_xpos.take(self._site_index, axis=0)[None], self._jac, self._jacdot.dot(qvel)[None])
 
     def set_braced(self, braced: bool) -> None:
         """Switch the force law on or off (the viewer's F9), the surfaces' collisions with it.
@@ -114,9 +116,10 @@ class ClosedLoop:
         mujoco.mj_step1(m, d)
         self.last_state = state = self.state()
         cmd = self.controller(state, self._solve)
-        if self.controller.p and cmd.rank_B[0] < self.controller.p:
+        p = self.controller.p
+        if p and cmd.rank_B[0] < p:
             raise ControllabilityLost(
-                f"rank(B) = {int(cmd.rank_B[0])} < p = {self.controller.p} at t = {d.time:.3f} s: a brace's normal "
+                f"rank(B) = {int(cmd.rank_B[0])} < p = {p} at t = {d.time:.3f} s: a brace's normal "
                 "force is not controllable there (its row of B depends on the others'); move the braces apart",
                 time_s=float(d.time), rank=int(cmd.rank_B[0]))
         d.ctrl[:] = cmd.voltage_V[0]

@@ -170,12 +170,13 @@ def batch_warning_counts(warning: np.ndarray) -> np.ndarray:
     return warning[..., BATCH_WARNING_NUMBER].copy()
 
 
-def mass_ld_solver(model: mujoco.MjModel):
-    """A batched solver of M x = rhs with MuJoCo's factorization M = L^T D L (no inverse formed).
+def mass_ld_kernel_solver(model: mujoco.MjModel):
+    """A batched solver of M x = rhs with MuJoCo's factorization M = L^T D L, for k rows per run,
+    compiled (:func:`bracemj.kernels.ld_solve`; no inverse formed).
 
     MuJoCo 4 stores ``qLD`` in the CSR layout of ``M`` (``M_rownnz``, ``M_rowadr``,
     ``M_colind``): row i holds the off-diagonal entries L_ij (j < i, unit diagonal implied)
-    followed by D_i; ``qLDiagInv`` holds 1 / D_i. The solver runs the three sweeps of
+    followed by D_i; ``qLDiagInv`` holds 1 / D_i. The kernel runs the three sweeps of
     ``mj_solveLD`` over a leading batch axis:
 
     .. math::
@@ -185,27 +186,22 @@ def mass_ld_solver(model: mujoco.MjModel):
         model: Any model of the batch (only its sparsity pattern is read).
 
     Returns:
-        ``solve(qld, qld_diag_inv, rhs) -> x``: ``qld`` (n, nM) and ``qld_diag_inv`` (n, nv)
-        are the bound ``qLD`` and ``qLDiagInv``, ``rhs`` is (n, nv); x is a new (n, nv) array.
+        ``solve(qld, qld_diag_inv, rows) -> x``: ``qld`` (n, nM), ``qld_diag_inv`` (n, nv) the
+        bound ``qLD`` and ``qLDiagInv``, ``rows`` (n, k, nv); x is a new (n, k, nv) array with
+        M x_j = rows_j for each run and row.
     """
-    rownnz, rowadr, colind = model.M_rownnz, model.M_rowadr, model.M_colind
-    rows = [(i, [(int(colind[a]), a) for a in range(int(rowadr[i]), int(rowadr[i] + rownnz[i]) - 1)])
-            for i in range(model.nv)]
+    from bracemj import kernels
 
-    def solve(qld: np.ndarray, qld_diag_inv: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-        x = np.array(rhs, dtype=float)
-        for i, entries in reversed(rows):
-            xi = x[:, i]
-            for j, adr in entries:
-                x[:, j] -= qld[:, adr] * xi
-        x *= qld_diag_inv
-        for i, entries in rows:
-            for j, adr in entries:
-                x[:, i] -= qld[:, adr] * x[:, j]
-        return x
+    structure = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (model.M_rowadr, model.M_rownnz,
+                                                                        model.M_colind))
+
+    def solve(qld: np.ndarray, qld_diag_inv: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        c = np.ascontiguousarray
+        out = np.empty(rows.shape)
+        kernels.ld_solve(*structure, c(qld, dtype=float), c(qld_diag_inv, dtype=float), c(rows, dtype=float), out)
+        return out
 
     return solve
-
 
 # --- Validation (bracemj.validate): constraint internals and point Jacobians. ---------------
 

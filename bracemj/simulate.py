@@ -16,6 +16,7 @@ import numpy as np
 from bracemj import mjcompat
 from bracemj.atomic import atomic_path, atomic_write_bytes
 from bracemj.case import SETTLE_TIME_S, Case, paper_case
+from bracemj.controller import Command, eq1_normal_force
 from bracemj.errors import ContactLostWarning, SimulationDiverged
 from bracemj.loop import ClosedLoop
 from bracemj.model import Arm, build_model, check_arm
@@ -68,16 +69,21 @@ class Result:
 
 
 class _Recorder:
-    """Per-step buffers of one block, the kept samples and the Eq. 1 residual statistics."""
+    """Per-step buffers of one block, the kept samples and the Eq. 1 residual statistics.
 
-    def __init__(self, *, nu: int, p: int, block: int, record_every: int, nsensordata: int) -> None:
+    The buffers keep the controller's and MuJoCo's shapes (a leading run axis of 1), so a step
+    records by plain copies; everything derived (Eq. 1's forces, drift, energy) is computed
+    once per block."""
+
+    def __init__(self, *, nu: int, p: int, n_sites: int, block: int, record_every: int, nsensordata: int) -> None:
         self.record_every = record_every
         z = np.zeros
         self.rec = {"volt": z((block, 1, nu)), "cur": z((block + 1, 1, nu)), "qvel": z((block, 1, nu)),
                     "err": z((block, 1)), "found": z((block, 1, p)), "normal": z((block, 1, p)),
-                    "drift": z((block, 1, p)), "rank": z((block, 1), dtype=int)}
-        self.extra = {"q": z((block, nu)), "tau": z((block, nu)), "hand": z((block, 3)), "target": z((block, 3)),
-                      "brace": z((block, p, 3)), "eq1": z((block, p)), "sens": z((block, nsensordata))}
+                    "drift": z((block, 1, p)), "rank": z((block, 1), dtype=np.int64)}
+        self.extra = {"q": z((block, 1, nu)), "tau": z((block, 1, nu)), "sites": z((block, 1, n_sites, 3)),
+                      "target": z((block, 1, 3)), "sens": z((block, nsensordata)), "a": z((block, 1, p)),
+                      "B": z((block, 1, p, nu)), "A": z((block, 1, p, p)), "applied": z((block, nu))}
         self.kept: dict[str, list[np.ndarray]] = {}
         self.energy_total = np.zeros(nu)
         self.res_max = np.zeros(p)
@@ -88,32 +94,39 @@ class _Recorder:
              contact: list[slice], targets: np.ndarray, target_normals: np.ndarray) -> None:
         rec, x = self.rec, self.extra
         sens = x["sens"][:count]
+        sites, target = x["sites"][:count, 0], x["target"][:count, 0]
+        volt, tau = rec["volt"][:count, 0], x["tau"][:count, 0]
+        brace = sites[:, 1:1 + len(contact)]
         tangential = np.zeros((count, len(contact), 2))
         for j, sl in enumerate(contact):
             rec["found"][:count, 0, j] = sens[:, sl.start]
             rec["normal"][:count, 0, j] = sens[:, sl.start + 1]
             tangential[:, j] = sens[:, sl.start + 2: sl.start + 4]
         if contact:
-            rec["drift"][:count, 0] = tangential_drift(x["brace"][:count], target_m=targets, normal=target_normals)
+            rec["drift"][:count, 0] = tangential_drift(brace, target_m=targets, normal=target_normals)
         e, normal = running.reduce(rec, k0=k0, count=count, motor=motor)
         energy = self.energy_total + np.cumsum(e[:, 0], axis=0)
         self.energy_total = energy[-1].copy()
         t = (k0 + np.arange(count)) * h
+        cur = rec["cur"][1:count + 1, 0]
+        eq1 = np.zeros((count, len(contact)))
         if braced:
+            # The block's steps as the runs of one Command: Eq. 1 for all of them in one call.
+            steps = Command(tau, volt, x["B"][:count, 0], x["a"][:count, 0], x["A"][:count, 0], rec["rank"][:count, 0],
+                            target, rec["err"][:count, 0])
+            eq1 = eq1_normal_force(steps, applied_torque_Nm=x["applied"][:count])
             late = t >= SETTLE_TIME_S - 0.5 * h
-            r = x["eq1"][:count][late] - normal[late, 0]
+            r = eq1[late] - normal[late, 0]
             if r.size:
                 self.res_max = np.maximum(self.res_max, np.abs(r).max(axis=0))
                 self.res_sq += (r * r).sum(axis=0)
                 self.res_n += r.shape[0]
         keep = (k0 + np.arange(count)) % self.record_every == 0
-        volt, cur = rec["volt"][:count, 0], rec["cur"][1:count + 1, 0]
         samples = {
-            "t_s": t, "q_rad": x["q"][:count], "qdot_rad_per_s": rec["qvel"][:count, 0], "current_A": cur,
-            "voltage_V": volt, "torque_Nm": x["tau"][:count], "power_W": volt * cur, "energy_J": energy,
-            "hand_m": x["hand"][:count], "target_m": x["target"][:count], "hand_error_m": rec["err"][:count, 0],
-            "brace_m": x["brace"][:count], "normal_force_N": normal[:, 0],
-            "tangential_force_N": tangential, "normal_force_eq1_N": x["eq1"][:count],
+            "t_s": t, "q_rad": x["q"][:count, 0], "qdot_rad_per_s": rec["qvel"][:count, 0],
+            "current_A": cur, "voltage_V": volt, "torque_Nm": tau, "power_W": volt * cur, "energy_J": energy,
+            "hand_m": sites[:, 0], "target_m": target, "hand_error_m": rec["err"][:count, 0], "brace_m": brace,
+            "normal_force_N": normal[:, 0], "tangential_force_N": tangential, "normal_force_eq1_N": eq1,
             "rank_B": rec["rank"][:count, 0],
         }
         for name, v in samples.items():
@@ -180,7 +193,8 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
     braces = arm.braces if case.braced else ()
     p, nu = len(braces), m.nu
     block = min(BLOCK_STEPS, n)
-    recorder = _Recorder(nu=nu, p=p, block=block, record_every=record_every, nsensordata=m.nsensordata)
+    recorder = _Recorder(nu=nu, p=p, n_sites=1 + len(case.braces), block=block, record_every=record_every,
+                         nsensordata=m.nsensordata)
     rec, x = recorder.rec, recorder.extra
     running = RunningSummary(n=1, nu=nu, p=p, h=h)
     motor = motor_constants([arm])
@@ -189,30 +203,33 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
     target_normals = np.asarray([b.surface.normal_at(np.asarray(b.target_m)) for b in case.active_braces]
                                 ).reshape(p, 3)
     rec["cur"][0, 0] = d.act
+    volt, cur, qvel, err, rank = rec["volt"], rec["cur"], rec["qvel"], rec["err"], rec["rank"]
+    q, tau, sites, target, sens = x["q"], x["tau"], x["sites"], x["target"], x["sens"]
+    a, bmat, amat, applied = x["a"], x["B"], x["A"], x["applied"]
+    step = loop.step
     with mjcompat.captured_warnings() as messages:
         wall0 = time.perf_counter()
         k0 = 0
         while k0 < n:
             count = min(block, n - k0)
-            volt, cur, qvel, err = rec["volt"][:, 0], rec["cur"][:, 0], rec["qvel"][:, 0], rec["err"][:, 0]
-            q, tau, hand, target, brace = x["q"], x["tau"], x["hand"], x["target"], x["brace"]
-            sens, rank, eq1 = x["sens"], rec["rank"][:, 0], x["eq1"]
             for i in range(count):
-                cmd = loop.step()
+                cmd = step()
                 st = loop.last_state
-                volt[i] = d.ctrl
+                volt[i] = cmd.voltage_V
                 cur[i + 1] = d.act
-                qvel[i] = st.qvel[0]
-                err[i] = cmd.hand_error_m[0]
-                q[i] = st.qpos[0]
-                tau[i] = cmd.torque_Nm[0]
-                hand[i] = st.site_pos_m[0, 0]
-                target[i] = cmd.hand_target_m[0]
+                qvel[i] = st.qvel
+                q[i] = st.qpos
+                err[i] = cmd.hand_error_m
+                tau[i] = cmd.torque_Nm
+                sites[i] = st.site_pos_m
+                target[i] = cmd.hand_target_m
                 if p:
                     sens[i] = d.sensordata
-                    brace[i] = st.site_pos_m[0, 1:]
-                    rank[i] = cmd.rank_B[0]
-                    eq1[i] = loop.eq1_normal_force()
+                    rank[i] = cmd.rank_B
+                    a[i] = cmd.a
+                    bmat[i] = cmd.B
+                    amat[i] = cmd.A
+                    applied[i] = d.qfrc_actuator
                 if (k0 + i) % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
                     loop.check(messages, time_s=(k0 + i + 1) * h)
             loop.check(messages, time_s=(k0 + count) * h)

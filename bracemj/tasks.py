@@ -22,6 +22,7 @@ from typing import Protocol
 
 import numpy as np
 
+from bracemj.kernels import null_space_torque
 from bracemj.surfaces import Surface, perpendicular
 
 #: An eigenvalue of R R^T below this fraction of the largest belongs to a row that is a
@@ -34,9 +35,10 @@ class Task(Protocol):
 
     linear: bool
 
-    def evaluate(self, state, rdot: np.ndarray, prior_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate(self, state, rdot: np.ndarray, prior_rows: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         """(rows (n, k, nv) [m/rad], e (n, k) [N]) at ``state``; ``rdot`` (n, S, 3) [m/s]; ``prior_rows``
-        the rows of the tasks before it (n, K, nv)."""
+        the rows of the tasks before it (n, K, nv). Rows None: a joint-space task, rows I and e
+        a joint torque (n, nv) [N m]."""
         ...
 
 
@@ -158,7 +160,8 @@ class PostureTask:
     .. math::
         \\tau_p = (I - R^+ R)\\,(K_p (q_{ref} - q) - K_d \\dot q),
 
-    with R^+ the pseudo-inverse over the rows' span (see :data:`PROJECTOR_RTOL`).
+    with R^+ the pseudo-inverse over the rows' span (see :data:`PROJECTOR_RTOL`), computed by
+    :func:`bracemj.kernels.null_space_torque`.
 
     Attributes:
         qref_rad: (n, nv) [rad].
@@ -171,18 +174,12 @@ class PostureTask:
     kd_Nms_per_rad: np.ndarray
     linear = False
 
-    def evaluate(self, state, rdot: np.ndarray, prior_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(identity rows, tau_p): rows^T e = tau_p."""
+    def evaluate(self, state, rdot: np.ndarray, prior_rows: np.ndarray) -> tuple[None, np.ndarray]:
+        """(None: rows I, tau_p) (see :meth:`Task.evaluate`)."""
         raw = (self.kp_Nm_per_rad[:, None] * (self.qref_rad - state.qpos)
                - self.kd_Nms_per_rad[:, None] * state.qvel)
-        # The projector onto the rows' span through the eigenvectors of R R^T: rows that are
-        # combinations of others (rank(R) < k, e.g. a brace whose tangent moves the hand) add nothing.
-        r = prior_rows
-        rt = np.swapaxes(r, -1, -2)
-        w, v = np.linalg.eigh(np.matmul(r, rt))
-        keep = w > PROJECTOR_RTOL * w[:, -1:]
-        inv = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
-        y = np.matmul(np.swapaxes(v, -1, -2), np.matmul(r, raw[:, :, None]))[..., 0] * inv
-        projected = raw - np.matmul(rt, np.matmul(v, y[:, :, None]))[..., 0]
-        nv = raw.shape[1]
-        return np.broadcast_to(np.eye(nv), (raw.shape[0], nv, nv)), projected
+        # Rows that are combinations of others (rank(R) < k, e.g. a brace whose tangent moves the
+        # hand) add nothing to the span (bracemj.kernels.null_space_torque).
+        projected = np.empty_like(raw)
+        null_space_torque(np.ascontiguousarray(prior_rows, dtype=float), raw, PROJECTOR_RTOL, projected)
+        return None, projected

@@ -19,7 +19,6 @@ from bracemj.batch import (
     dof_chains,
     run_batch,
     site_jacobians,
-    solve_mass_rows,
     tree_roots,
 )
 from bracemj.case import CONTROLLERS, PAPER_MOTOR, Brace, Case, Motor, Posture, Trajectory, paper_case
@@ -140,13 +139,13 @@ def test_dof_chains_refuse_quaternion_joints(joint):
 
 
 @pytest.mark.parametrize("arm", ["paper", "six_link"])
-def test_solve_mass_rows_equals_mj_solveM(arm):
+def test_batched_mass_solve_equals_mj_solveM(arm):
     """k rows per run through the batched LD solve equal mj_solveM, and M x = rhs holds, to
     roundoff times cond(M)."""
     m = _arm_model(arm)
     datas = _random_states(m, 8, seed=3)
     rhs = np.random.default_rng(4).normal(size=(len(datas), 3, m.nv))
-    x = solve_mass_rows(mjcompat.mass_ld_solver(m), _stacked(datas, "qLD"), _stacked(datas, "qLDiagInv"), rhs)
+    x = mjcompat.mass_ld_kernel_solver(m)(_stacked(datas, "qLD"), _stacked(datas, "qLDiagInv"), rhs)
     for k, d in enumerate(datas):
         ref = np.zeros((3, m.nv))
         mujoco.mj_solveM(m, d, ref, rhs[k].copy())
