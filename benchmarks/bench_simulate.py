@@ -9,9 +9,10 @@ closed loop over the bare stepping just before it.
 
 "closed loop" is :func:`bracemj.simulate` (controller every step, recording, energy and
 Eq. 1 prediction); "bare" is ``mj_step`` on the same compiled model from the same initial
-state with zero voltage. "controller" is the law alone, called on one recorded state. The last lines split a step into
-stages, each timed right after a bare stepping and given as its ratio to it: ``mj_step1`` +
-``mj_step2``, then with the controller's state, then the whole controlled step, then
+state with zero voltage. "control" is :meth:`ClosedLoop.control` alone (state, law, mass solve,
+rank check and ``ctrl``; for a law that compiles, one kernel call), at one state. The last lines
+split a step into stages, each timed right after a bare stepping and given as its ratio to it:
+``mj_step1`` + ``mj_step2``, then the whole controlled step (:meth:`ClosedLoop.step`), then
 ``simulate`` (the recording and the block reductions on top).
 """
 
@@ -42,8 +43,7 @@ def bare_seconds(arm, case) -> float:
 
 def staged_seconds(arm, case) -> dict[str, float]:
     """Wall times [s] of ``case.steps`` steps built up stage by stage: ``mj_step1`` + ``mj_step2``;
-    plus the controller's state (:meth:`ClosedLoop.state`); the whole :meth:`ClosedLoop.step`
-    (plus the law, its mass solve and the rank check)."""
+    the whole :meth:`ClosedLoop.step` (plus the state, the law, its mass solve, the rank check)."""
     m, n = arm.model, case.steps
     d = initial_data(case, arm)
     t0 = time.perf_counter()
@@ -52,30 +52,22 @@ def staged_seconds(arm, case) -> dict[str, float]:
         mujoco.mj_step2(m, d)
     t1 = time.perf_counter()
     loop = ClosedLoop(arm, case)
-    d = loop.data
     t2 = time.perf_counter()
     for _ in range(n):
-        mujoco.mj_step1(m, d)
-        loop.state()
-        mujoco.mj_step2(m, d)
-    t3 = time.perf_counter()
-    loop = ClosedLoop(arm, case)
-    t4 = time.perf_counter()
-    for _ in range(n):
         loop.step()
-    t5 = time.perf_counter()
-    return {"split step": t1 - t0, "+ state": t3 - t2, "+ law (loop.step)": t5 - t4}
+    t3 = time.perf_counter()
+    return {"split step": t1 - t0, "+ state and law (step)": t3 - t2}
 
 
-def controller_seconds(arm, case, calls: int) -> float:
-    """Wall time of one call of the control law [s] (median state: after 1 s of the run)."""
+def control_seconds(arm, case, calls: int) -> float:
+    """Wall time of one :meth:`ClosedLoop.control` [s] (a typical state: after 1 s of the run)."""
     loop = ClosedLoop(arm, case)
     for _ in range(round(1.0 / case.timestep_s)):
         loop.step()
-    state = loop.last_state
+    mujoco.mj_forward(arm.model, loop.data)
     t0 = time.perf_counter()
     for _ in range(calls):
-        loop.controller(state, loop._solve)
+        loop.control()
     return (time.perf_counter() - t0) / calls
 
 
@@ -102,13 +94,13 @@ def main() -> None:
     n = case.steps
     pairs = [x / y for x, y in zip(loop, bare, strict=True)]   # each repeat's loop against its own bare
     b, lp, tt = statistics.median(bare), statistics.median(loop), statistics.median(total)
-    law = controller_seconds(arm, case, 2000)
+    law = control_seconds(arm, case, 2000)
     print(f"case {case.name}: {n} steps of h = {case.timestep_s} s, median of {args.repeats}")
     print(f"  bare mj_step           {b:7.3f} s  ({b / n * 1e6:6.2f} us/step)")
     print(f"  closed loop (stepping) {lp:7.3f} s  ({lp / n * 1e6:6.2f} us/step)  ratio {lp / b:.2f}"
           f"  (per repeat: median {statistics.median(pairs):.2f}, min {min(pairs):.2f})")
     print(f"  simulate() end to end  {tt:7.3f} s  ({tt / n * 1e6:6.2f} us/step)  ratio {tt / b:.2f}")
-    print(f"  control law alone                ({law * 1e6:6.2f} us/call)  ratio {law / (b / n):.2f}")
+    print(f"  control alone                    ({law * 1e6:6.2f} us/call)  ratio {law / (b / n):.2f}")
     print("  where a step goes (ratios to the bare stepping of the same repeat, median):")
     for name, ratios in stages.items():
         print(f"    {name:22s} {statistics.median(ratios):5.2f}")

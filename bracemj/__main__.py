@@ -23,7 +23,10 @@ def run() -> int:
 
     build_parser()  # imports every subcommand's module
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    return main()
+    code = main()
+    # The work is done and written: a Ctrl-C now would only interrupt the interpreter's shutdown.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
 
 
 if __name__ == "__main__":

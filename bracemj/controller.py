@@ -198,6 +198,11 @@ class PaperController:
                                voltage_gain_V_per_Nm=self.voltage_gain_V_per_Nm, n_sites=self.n_sites)
 
     @property
+    def task_rows(self) -> int:
+        """Number k of the linear tasks' rows (those of W before J_c's)."""
+        return self._k
+
+    @property
     def p(self) -> int:
         """Number of braces under force control."""
         return len(self.surfaces) if self.braced else 0
@@ -207,6 +212,19 @@ class PaperController:
         if self._normals is not None:
             return np.broadcast_to(self._normals, brace_pos_m.shape)
         return np.stack([s.normal_at(brace_pos_m[:, i]) for i, s in enumerate(self.surfaces)], axis=1)
+
+    def kernel_constants(self) -> tuple | None:
+        """The law's constants as :func:`bracemj.kernels_step.single_run_law` takes them (tasks',
+        then the force law's), or None where the law needs Python objects per step (curved
+        surfaces, tasks that evaluate themselves): then only :meth:`__call__` computes it."""
+        p = self.p
+        if self._general or (p and self._normals is None):
+            return None
+        n = self.force_N.shape[0]
+        nrm, curvature = (self._normals_n, self._zero_curvature) if p else (np.zeros((n, 0, 3)), np.zeros((n, 0)))
+        return (self._w, self._w_pos, self._k_hand, self._omega, self._x0, self._xu, self._xv, self._vu, self._vv,
+                self._kp, self._kd, self._c3, self._u3, self._v3, nrm, curvature, self.force_N, self.friction_K,
+                self._sliding, self.stick_speed_m_per_s, RANK_RTOL, self.voltage_gain_V_per_Nm)
 
     def __call__(self, state: State, solve_mass: MassSolver) -> Command:
         """One evaluation of the law at ``state`` (the arithmetic: :mod:`bracemj.kernels`)."""

@@ -71,19 +71,22 @@ class Result:
 class _Recorder:
     """Per-step buffers of one block, the kept samples and the Eq. 1 residual statistics.
 
-    The buffers keep the controller's and MuJoCo's shapes (a leading run axis of 1), so a step
-    records by plain copies; everything derived (Eq. 1's forces, drift, energy) is computed
-    once per block."""
+    A step records the loop's :attr:`~bracemj.loop.ClosedLoop.record` row by one copy into
+    ``rows`` (and MuJoCo's current, sensors and applied torque after the step); ``rec`` and
+    ``extra`` name views of it in the controller's shapes (a run axis of 1). Everything derived
+    (Eq. 1's forces, drift, energy) is computed once per block."""
 
-    def __init__(self, *, nu: int, p: int, n_sites: int, block: int, record_every: int, nsensordata: int) -> None:
+    def __init__(self, *, nu: int, p: int, record: np.dtype, block: int, record_every: int, nsensordata: int
+                 ) -> None:
         self.record_every = record_every
         z = np.zeros
-        self.rec = {"volt": z((block, 1, nu)), "cur": z((block + 1, 1, nu)), "qvel": z((block, 1, nu)),
-                    "err": z((block, 1)), "found": z((block, 1, p)), "normal": z((block, 1, p)),
-                    "drift": z((block, 1, p)), "rank": z((block, 1), dtype=np.int64)}
-        self.extra = {"q": z((block, 1, nu)), "tau": z((block, 1, nu)), "sites": z((block, 1, n_sites, 3)),
-                      "target": z((block, 1, 3)), "sens": z((block, nsensordata)), "a": z((block, 1, p)),
-                      "B": z((block, 1, p, nu)), "A": z((block, 1, p, p)), "applied": z((block, nu))}
+        self.rows = rows = np.zeros(block, dtype=record)
+        self.rec = {"volt": rows["voltage"][:, None], "cur": z((block + 1, 1, nu)), "qvel": rows["qvel"][:, None],
+                    "err": rows["err"][:, None], "found": z((block, 1, p)), "normal": z((block, 1, p)),
+                    "drift": z((block, 1, p)), "rank": rows["rank"][:, None]}
+        self.extra = {"q": rows["q"][:, None], "tau": rows["torque"][:, None], "sites": rows["sites"][:, None],
+                      "target": rows["target"][:, None], "sens": z((block, nsensordata)), "a": rows["a"][:, None],
+                      "B": rows["B"][:, None], "A": rows["A"][:, None], "applied": z((block, nu))}
         self.kept: dict[str, list[np.ndarray]] = {}
         self.energy_total = np.zeros(nu)
         self.res_max = np.zeros(p)
@@ -193,7 +196,7 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
     braces = arm.braces if case.braced else ()
     p, nu = len(braces), m.nu
     block = min(BLOCK_STEPS, n)
-    recorder = _Recorder(nu=nu, p=p, n_sites=1 + len(case.braces), block=block, record_every=record_every,
+    recorder = _Recorder(nu=nu, p=p, record=loop.record.dtype, block=block, record_every=record_every,
                          nsensordata=m.nsensordata)
     rec, x = recorder.rec, recorder.extra
     running = RunningSummary(n=1, nu=nu, p=p, h=h)
@@ -203,9 +206,7 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
     target_normals = np.asarray([b.surface.normal_at(np.asarray(b.target_m)) for b in case.active_braces]
                                 ).reshape(p, 3)
     rec["cur"][0, 0] = d.act
-    volt, cur, qvel, err, rank = rec["volt"], rec["cur"], rec["qvel"], rec["err"], rec["rank"]
-    q, tau, sites, target, sens = x["q"], x["tau"], x["sites"], x["target"], x["sens"]
-    a, bmat, amat, applied = x["a"], x["B"], x["A"], x["applied"]
+    rows, row, cur, sens, applied = recorder.rows, loop.record[0], rec["cur"], x["sens"], x["applied"]
     step = loop.step
     with mjcompat.captured_warnings() as messages:
         wall0 = time.perf_counter()
@@ -213,22 +214,11 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
         while k0 < n:
             count = min(block, n - k0)
             for i in range(count):
-                cmd = step()
-                st = loop.last_state
-                volt[i] = cmd.voltage_V
+                step()
+                rows[i] = row
                 cur[i + 1] = d.act
-                qvel[i] = st.qvel
-                q[i] = st.qpos
-                err[i] = cmd.hand_error_m
-                tau[i] = cmd.torque_Nm
-                sites[i] = st.site_pos_m
-                target[i] = cmd.hand_target_m
                 if p:
                     sens[i] = d.sensordata
-                    rank[i] = cmd.rank_B
-                    a[i] = cmd.a
-                    bmat[i] = cmd.B
-                    amat[i] = cmd.A
                     applied[i] = d.qfrc_actuator
                 if (k0 + i) % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
                     loop.check(messages, time_s=(k0 + i + 1) * h)

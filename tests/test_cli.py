@@ -126,14 +126,14 @@ def test_cases_lists_every_shipped_case(cli_run):
         assert f"{len(case.joints)} joints" in line
 
 
-@pytest.mark.parametrize("delay_s", [0.15, 1.5])  # during start-up (imports take ~0.4 s), during the run
+@pytest.mark.parametrize("delay_s", [0.3, 1.5])  # during start-up (imports and parser ~0.5 s), during the run
 def test_ctrl_c_exits_130_with_one_line_and_writes_nothing(delay_s, tmp_path):
     import os
     import signal
     import time
 
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "bracemj", "simulate", "--duration", "30", "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "bracemj", "simulate", "--duration", "120", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     time.sleep(delay_s)
     os.killpg(proc.pid, signal.SIGINT)

@@ -1,0 +1,81 @@
+"""One controlled step's arithmetic for a single run in one compiled call (numba).
+
+:class:`bracemj.loop.ClosedLoop` calls :func:`single_run_law` once per step, between
+``mj_step1`` and ``mj_step2``, with views of its MjData bound once: it gathers the state
+(site positions, Jacobians and J̇ q̇ from ``cdof`` and ``cdof_dot``, the bias forces), and
+then runs the law's kernels of :mod:`bracemj.kernels` for a batch of one run, the same
+kernels the batched engine and the viewer execute: :func:`~bracemj.kernels.site_jacobians`,
+:func:`~bracemj.kernels.task_terms`, :func:`~bracemj.kernels.ld_solve` (B = J_c M^-1 from
+MuJoCo's factorization ``qLD``) and :func:`~bracemj.kernels.force_law`. It writes into the
+loop's preallocated buffers only (no allocation per step), so a step costs one kernel
+dispatch instead of two, plus ``mj_jacSite``, ``mj_jacDot``, ``mj_solveM`` and a dozen
+copies and allocations (docs/benchmarks.md, "One run"). It holds no arithmetic of the law
+itself: only the gathering of MjData's arrays and the calls.
+"""
+
+from __future__ import annotations
+
+import numba
+
+from bracemj import kernels
+
+_JIT = kernels._JIT
+
+
+@numba.njit(**_JIT)
+def single_run_law(chain, roots, sites, rowadr, rownnz, colind,
+                   time_s, qpos, qvel, qld, qld_diag_inv, qfrc_bias, qfrc_passive, cdof, cdof_dot, subtree_com,
+                   site_xpos,
+                   w, w_pos, k_hand, omega, x0, xu, xv, vu, vv, kp, kd, c3, u3, v3,
+                   nrm, curvature, force, friction_k, sliding, stick_speed, rank_rtol, gain,
+                   tree_com, jac, jdot_qvel, rows, e, l, rdot, bias,
+                   q_out, qvel_out, site_pos, tau, volt, target, err, b, a, big_a, rank, ctrl):  # pragma: no cover
+    """The law of one run at the state after ``mj_step1``; sets ``ctrl`` unless rank(B) < p.
+
+    Args:
+        chain: :func:`bracemj.batch.dof_chains` of the hand and brace sites, (S, nv).
+        roots: Their trees' root bodies (:func:`bracemj.batch.tree_roots`), (S,).
+        sites: Their site ids, (S,).
+        rowadr, rownnz, colind: The model's ``M_rowadr``, ``M_rownnz``, ``M_colind``.
+        time_s: t [s].
+        qpos, qvel, qld, qld_diag_inv, qfrc_bias, qfrc_passive, cdof, cdof_dot, subtree_com,
+            site_xpos: The MjData arrays of those names (views).
+        w, w_pos, k_hand, omega, x0, xu, xv, vu, vv, kp, kd, c3, u3, v3: The tasks' constants,
+            as :func:`bracemj.kernels.task_terms` takes them (a batch of one run).
+        nrm, curvature, force, friction_k, sliding, stick_speed, rank_rtol, gain: The force
+            law's, as :func:`bracemj.kernels.force_law` takes them (p = 0: the free arm, tau = l).
+        tree_com, jac, jdot_qvel, rows, e, l, rdot, bias: Work buffers, (1, S, 3), (1, S, 3, nv),
+            (1, S, 3), (1, k + p, nv), (1, k), (1, nv), (1, 3S), (1, nv).
+        q_out, qvel_out, site_pos: Out, the state q (1, nq), qdot (1, nv), sites' positions (1, S, 3).
+        tau, volt, target, err, b, a, big_a, rank: Out, the :class:`bracemj.controller.Command`'s
+            fields (a batch of one run).
+        ctrl: MjData's ``ctrl``: set to ``volt`` while rank(B) = p.
+    """
+    ns, nv = chain.shape
+    for s in range(ns):
+        for c in range(3):
+            site_pos[0, s, c] = site_xpos[sites[s], c]
+            tree_com[0, s, c] = subtree_com[roots[s], c]
+    for j in range(qpos.shape[0]):
+        q_out[0, j] = qpos[j]
+    for j in range(nv):
+        qvel_out[0, j] = qvel[j]
+        bias[0, j] = qfrc_bias[j] - qfrc_passive[j]
+    kernels.site_jacobians(chain, cdof.reshape(1, nv, 6), cdof_dot.reshape(1, nv, 6), tree_com, site_pos, qvel_out,
+                           jac, jdot_qvel)
+    kernels.task_terms(w, w_pos, k_hand, jac.reshape(1, 3 * ns, nv), site_pos.reshape(1, 3 * ns), qvel_out, time_s,
+                       omega, x0, xu, xv, vu, vv, kp, kd, c3, u3, v3, rows, e, l, target, err, rdot)
+    p, k = b.shape[1], e.shape[1]
+    if p == 0:
+        rank[0] = 0
+        for j in range(nv):
+            tau[0, j] = l[0, j]
+            volt[0, j] = gain[0, j] * l[0, j]
+    else:
+        kernels.ld_solve(rowadr, rownnz, colind, qld.reshape(1, qld.shape[0]), qld_diag_inv.reshape(1, nv),
+                         rows[:, k:], b)
+        kernels.force_law(b, rows, k, l, bias, jdot_qvel[:, 1:], nrm, curvature, force, friction_k, sliding,
+                          stick_speed, rdot.reshape(1, ns, 3), jac, rank_rtol, gain, tau, volt, a, big_a, rank)
+    if rank[0] == p:
+        for j in range(nv):
+            ctrl[j] = volt[0, j]
