@@ -40,13 +40,17 @@ def plot_load(rows: Sequence[dict[str, Any]], *, force_N: float, load_kg: float,
         line, = ax.plot([r["brace_y_m"] for r in ok], [r["energy_after_3s_J"] / 1000.0 for r in ok], "-",
                         label=f"{center_name(yc)} ({yc:g}, {mine[0]['center_z_m']:g}) m")
         color = line.get_color()
+        groups: dict[tuple[str, str], list[tuple[float, float]]] = {}  # one artist per marker style
         for r in curve:
             marker, fill = _STATUS_MARKERS[r["status"]]
             if r["status"] == "ok" and r["run_status"] == "contact-lost":
                 marker = "s"
             y = floor if r["energy_after_3s_J"] is None else r["energy_after_3s_J"]
             face = color if (fill == "full" and r["trajectory_reachable"]) else "none"
-            ax.plot([r["brace_y_m"]], [y / 1000.0], marker, color=color, markerfacecolor=face, markersize=6)
+            groups.setdefault((marker, face), []).append((r["brace_y_m"], y / 1000.0))
+        for (marker, face), points in groups.items():
+            xs, ys = zip(*points, strict=True)
+            ax.plot(xs, ys, marker, linestyle="none", color=color, markerfacecolor=face, markersize=6)
         for t in optima:
             if t.force_N == force_N and t.load_kg == load_kg and t.center_y_m == yc:
                 ax.plot([t.brace_y_m], [t.energy_after_3s_J / 1000.0], "*", color=color, markersize=12,
@@ -68,24 +72,21 @@ def plot_load(rows: Sequence[dict[str, Any]], *, force_N: float, load_kg: float,
 
 
 def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
-    """Write ``fig`` as PNG, atomically, and close it."""
-    import matplotlib.pyplot as plt
-
+    """Write ``fig`` as PNG, atomically."""
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-    plt.close(fig)
     return path
 
 
 def _axes() -> tuple[Any, Any]:
-    import matplotlib
+    """A figure and its axes, without pyplot (no GUI backend, no global figure list to close:
+    its import alone costs about 0.4 s of a sweep)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt.subplots(figsize=FIGSIZE_IN, dpi=DPI)
+    fig = Figure(figsize=FIGSIZE_IN, dpi=DPI)
+    return fig, fig.subplots()
 
 
 def plot_field(rows: Sequence[dict[str, Any]], *, field: str, energy: str, title: str,
