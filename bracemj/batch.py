@@ -15,6 +15,11 @@ builds the controller's :class:`~bracemj.controller.State`:
   for any tree of hinge and slide joints; ``tests/test_batch.py`` proves them against
   ``mj_jacSite`` and ``mj_jacDot`` on planar and 3-D arms).
 
+Where the law needs no Python per step (:meth:`~bracemj.controller.PaperController.kernel_constants`
+with a posture task allowed) and each layout's runs are contiguous, all of this, the law and the
+step's records are one compiled call per ``Batch`` (:func:`bracemj.kernels_batch.batch_step`);
+otherwise, and once a run has stopped, the controller runs on the gathered :class:`State`.
+
 Energy, tracking error, normal forces, drift and rank are reduced on the fly, a block of steps
 at a time, by the same :class:`bracemj.summary.RunningSummary` as the single run, so a batch
 summary is the single run's :class:`~bracemj.summary.RunSummary` (without the Eq. 1 residual
@@ -39,7 +44,7 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
-from bracemj import kernels, mjcompat
+from bracemj import kernels, kernels_batch, mjcompat
 from bracemj.case import Case, resolve_mjcf
 from bracemj.controller import State
 from bracemj.errors import CaseError, ModelError
@@ -255,6 +260,7 @@ class BatchEngine:
         self._controller = make_controller(self.cases, self.arms)
         self._groups = self._make_groups(nthread)
         self._buf: dict[str, np.ndarray] = {}
+        self._fused = self._fused_args()
 
     def _make_groups(self, nthread: int) -> list[_Group]:
         by_layout: dict[tuple, list[int]] = {}
@@ -279,6 +285,29 @@ class BatchEngine:
             roots = tree_roots(self.arms[sims[0]].model, sites)
             groups.append(_Group(sims=sims, index=index, batch=b, fields=fields, sites=sites, roots=roots))
         return groups
+
+    def _fused_args(self) -> list[tuple[_Group, tuple, tuple]] | None:
+        """Per group, the arguments of :func:`bracemj.kernels_batch.batch_step` before the time
+        and after it (up to the records), bound once (the law's constants from a controller of
+        the group's runs); None where the step is not one compiled call per group: a group
+        whose runs are not contiguous, or a law that needs Python per step
+        (:meth:`~bracemj.controller.PaperController.kernel_constants`)."""
+        if self._controller.kernel_constants(posture=True) is None:
+            return None
+        if any(not isinstance(g.index, slice) for g in self._groups):
+            return None
+        out = []
+        for g in self._groups:
+            ctl = self._controller if len(self._groups) == 1 else make_controller(
+                [self.cases[i] for i in g.sims], [self.arms[i] for i in g.sims])
+            model = self.arms[g.sims[0]].model
+            ints = [np.ascontiguousarray(x, dtype=np.int64) for x in (g.roots, g.sites, model.M_rowadr,
+                                                                       model.M_rownnz, model.M_colind)]
+            f = g.fields
+            out.append((g, (np.ascontiguousarray(self.chain, dtype=float), *ints),
+                        (f["qpos"], f["qvel"], f["qLD"], f["qLDiagInv"], f["qfrc_bias"], f["qfrc_passive"], f["cdof"],
+                         f["cdof_dot"], f["subtree_com"], f["site_xpos"], *ctl.kernel_constants(posture=True))))
+        return out
 
     @staticmethod
     def _bound(g: _Group, name: str) -> np.ndarray:
@@ -381,14 +410,41 @@ class BatchEngine:
 
     def _step(self, rec: dict[str, np.ndarray], i: int, acc: RunningSummary, *, time_s: float) -> None:
         """Control, step and record step ``i`` of the block for every live run."""
+        volt = rec["volt"][i]
+        if self._fused is not None and self._live is None:   # one compiled call per Batch
+            lost = 0
+            for g, before, after in self._fused:
+                j = g.index
+                lost += kernels_batch.batch_step(*before, time_s, *after, rec["qvel"][i, j], volt[j], rec["err"][i, j],
+                                                 rec["rank"][i, j], rec["brace"][i, j], g.fields["ctrl"])
+            if lost:
+                self._rank_lost(np.flatnonzero(rec["rank"][i] < self.p), volt, acc, time_s=time_s)
+                for g in self._groups:
+                    g.fields["ctrl"][:] = volt[g.index]
+        elif not self._control(rec, i, volt, acc, time_s=time_s):
+            return
+        for g in self._groups:
+            if g.live is not None and not len(g.live):
+                continue
+            try:
+                g.batch.step(g.live, stage=_STAGE_VEL)
+            except mjbatch.SimulationError as exc:
+                acc.diverge(g.sims[exc.ids], time_s=time_s, cause=str(exc))   # ids: the batch's own
+        self._set_live(acc)
+        self._field("act", out=rec["cur"][i + 1])
+        self._field("sensordata", out=rec["sens"][i])
+
+    def _control(self, rec: dict[str, np.ndarray], i: int, volt: np.ndarray, acc: RunningSummary, *,
+                 time_s: float) -> bool:
+        """The controller of the live runs evaluated in Python (several layouts, a law with
+        Python per step, or stopped runs); their voltages into ``ctrl``. False: none is live."""
         fields = {name: self._field(name) for name in _STATE_FIELDS}
         fields["qvel"] = self._field("qvel", out=rec["qvel"][i])
-        volt = rec["volt"][i]
         if self._live is not None:   # stopped runs: no voltage, and no rank for rank_B_min
             volt[:] = 0.0
             rec["rank"][i] = self.p
             if not len(self._live):
-                return
+                return False
         live = slice(None) if self._live is None else self._live
         state = self._state(fields, time_s)
         cmd = self._controller(state, self._solve_rows)
@@ -397,22 +453,18 @@ class BatchEngine:
         rec["rank"][i, live] = cmd.rank_B
         rec["brace"][i, live] = state.site_pos_m[:, 1:]
         lost = cmd.rank_B < self.p
-        if lost.any():   # no force law there (the single run raises ControllabilityLost)
-            stopped = np.arange(self.n)[live][lost]
-            acc.diverge(stopped, time_s=time_s, cause=RANK_LOST_CAUSE)
-            volt[stopped] = 0.0
-            self._set_live(acc)
+        if lost.any():
+            self._rank_lost(np.arange(self.n)[live][lost], volt, acc, time_s=time_s)
         for g in self._groups:
-            if g.live is not None and not len(g.live):
-                continue
             g.fields["ctrl"][:] = volt[g.index]
-            try:
-                g.batch.step(g.live, stage=_STAGE_VEL)
-            except mjbatch.SimulationError as exc:
-                acc.diverge(g.sims[exc.ids], time_s=time_s, cause=str(exc))   # ids: the batch's own
+        return True
+
+    def _rank_lost(self, stopped: np.ndarray, volt: np.ndarray, acc: RunningSummary, *, time_s: float) -> None:
+        """Stop the runs whose B lost rank: no force law there (the single run raises
+        ControllabilityLost)."""
+        acc.diverge(stopped, time_s=time_s, cause=RANK_LOST_CAUSE)
+        volt[stopped] = 0.0
         self._set_live(acc)
-        self._field("act", out=rec["cur"][i + 1])
-        self._field("sensordata", out=rec["sens"][i])
 
     def _check(self, warn0: list[np.ndarray], acc: RunningSummary, time_s: float) -> None:
         """Mark runs diverged whose MuJoCo warning counters rose (the single run raises there)."""

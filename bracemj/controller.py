@@ -38,7 +38,7 @@ from bracemj import kernels
 from bracemj.case import Case
 from bracemj.errors import CaseError
 from bracemj.surfaces import Surface
-from bracemj.tasks import Task
+from bracemj.tasks import PROJECTOR_RTOL, PostureTask, Task
 
 #: A brace's row of B counts as independent while its singular value is above this fraction
 #: of the largest (rank(B) below p means a brace's force is not controllable).
@@ -213,18 +213,32 @@ class PaperController:
             return np.broadcast_to(self._normals, brace_pos_m.shape)
         return np.stack([s.normal_at(brace_pos_m[:, i]) for i, s in enumerate(self.surfaces)], axis=1)
 
-    def kernel_constants(self) -> tuple | None:
+    def kernel_constants(self, *, posture: bool = False) -> tuple | None:
         """The law's constants as :func:`bracemj.kernels_step.single_run_law` takes them (tasks',
         then the force law's), or None where the law needs Python objects per step (curved
-        surfaces, tasks that evaluate themselves): then only :meth:`__call__` computes it."""
-        p = self.p
-        if self._general or (p and self._normals is None):
+        surfaces, tasks that evaluate themselves): then only :meth:`__call__` computes it.
+
+        Args:
+            posture: Also take a posture task (the only task that is not linear; the batched
+                engine's :func:`bracemj.kernels_batch.batch_step` runs it) and append its
+                constants (q_ref (n, nv), K_p (n,), K_d (n,), :data:`bracemj.tasks.PROJECTOR_RTOL`),
+                q_ref (n, 0) for none.
+        """
+        p, n = self.p, self.force_N.shape[0]
+        postures = [t for t in self._general if isinstance(t, PostureTask)] if posture else []
+        if len(postures) != len(self._general) or len(postures) > 1 or (p and self._normals is None):
             return None
-        n = self.force_N.shape[0]
         nrm, curvature = (self._normals_n, self._zero_curvature) if p else (np.zeros((n, 0, 3)), np.zeros((n, 0)))
-        return (self._w, self._w_pos, self._k_hand, self._omega, self._x0, self._xu, self._xv, self._vu, self._vv,
-                self._kp, self._kd, self._c3, self._u3, self._v3, nrm, curvature, self.force_N, self.friction_K,
-                self._sliding, self.stick_speed_m_per_s, RANK_RTOL, self.voltage_gain_V_per_Nm)
+        law = (self._w, self._w_pos, self._k_hand, self._omega, self._x0, self._xu, self._xv, self._vu, self._vv,
+               self._kp, self._kd, self._c3, self._u3, self._v3, nrm, curvature, self.force_N, self.friction_K,
+               self._sliding, self.stick_speed_m_per_s, RANK_RTOL, self.voltage_gain_V_per_Nm)
+        if not posture:
+            return law
+        if not postures:
+            return (*law, np.zeros((n, 0)), np.zeros(n), np.zeros(n), PROJECTOR_RTOL)
+        task = postures[0]
+        return (*law, _contiguous(task.qref_rad), _contiguous(task.kp_Nm_per_rad), _contiguous(task.kd_Nms_per_rad),
+                PROJECTOR_RTOL)
 
     def __call__(self, state: State, solve_mass: MassSolver) -> Command:
         """One evaluation of the law at ``state`` (the arithmetic: :mod:`bracemj.kernels`)."""

@@ -3,10 +3,11 @@
 :class:`bracemj.loop.ClosedLoop` calls :func:`single_run_law` once per step, between
 ``mj_step1`` and ``mj_step2``, with views of its MjData bound once: it gathers the state
 (site positions, Jacobians and J̇ q̇ from ``cdof`` and ``cdof_dot``, the bias forces), and
-then runs the law's kernels of :mod:`bracemj.kernels` for a batch of one run, the same
-kernels the batched engine and the viewer execute: :func:`~bracemj.kernels.site_jacobians`,
-:func:`~bracemj.kernels.task_terms`, :func:`~bracemj.kernels.ld_solve` (B = J_c M^-1 from
-MuJoCo's factorization ``qLD``) and :func:`~bracemj.kernels.force_law`. It writes into the
+then runs :func:`bracemj.kernels_batch.law` (the law's kernels of :mod:`bracemj.kernels`)
+for a batch of one run, as the batched engine's :func:`~bracemj.kernels_batch.batch_step`
+does for many: :func:`~bracemj.kernels.site_jacobians`, :func:`~bracemj.kernels.task_terms`,
+:func:`~bracemj.kernels.ld_solve` (B = J_c M^-1 from MuJoCo's factorization ``qLD``) and
+:func:`~bracemj.kernels.force_law`. It writes into the
 loop's preallocated buffers only (no allocation per step), so a step costs one kernel
 dispatch instead of two, plus ``mj_jacSite``, ``mj_jacDot``, ``mj_solveM`` and a dozen
 copies and allocations (docs/benchmarks.md, "One run"). It holds no arithmetic of the law
@@ -16,10 +17,13 @@ itself: only the gathering of MjData's arrays and the calls.
 from __future__ import annotations
 
 import numba
+import numpy as np
 
-from bracemj import kernels
+from bracemj import kernels, kernels_batch
 
 _JIT = kernels._JIT
+#: The posture arguments of kernels_batch.law for a law without a posture task (q_ref (1, 0)).
+_NO_POSTURE = np.zeros((1, 0))
 
 
 @numba.njit(**_JIT)
@@ -61,21 +65,13 @@ def single_run_law(chain, roots, sites, rowadr, rownnz, colind,
     for j in range(nv):
         qvel_out[0, j] = qvel[j]
         bias[0, j] = qfrc_bias[j] - qfrc_passive[j]
-    kernels.site_jacobians(chain, cdof.reshape(1, nv, 6), cdof_dot.reshape(1, nv, 6), tree_com, site_pos, qvel_out,
-                           jac, jdot_qvel)
-    kernels.task_terms(w, w_pos, k_hand, jac.reshape(1, 3 * ns, nv), site_pos.reshape(1, 3 * ns), qvel_out, time_s,
-                       omega, x0, xu, xv, vu, vv, kp, kd, c3, u3, v3, rows, e, l, target, err, rdot)
-    p, k = b.shape[1], e.shape[1]
-    if p == 0:
-        rank[0] = 0
-        for j in range(nv):
-            tau[0, j] = l[0, j]
-            volt[0, j] = gain[0, j] * l[0, j]
-    else:
-        kernels.ld_solve(rowadr, rownnz, colind, qld.reshape(1, qld.shape[0]), qld_diag_inv.reshape(1, nv),
-                         rows[:, k:], b)
-        kernels.force_law(b, rows, k, l, bias, jdot_qvel[:, 1:], nrm, curvature, force, friction_k, sliding,
-                          stick_speed, rdot.reshape(1, ns, 3), jac, rank_rtol, gain, tau, volt, a, big_a, rank)
+    kernels_batch.law(chain, rowadr, rownnz, colind, time_s, q_out, qvel_out, qld.reshape(1, qld.shape[0]),
+                      qld_diag_inv.reshape(1, nv), bias, cdof.reshape(1, nv, 6), cdof_dot.reshape(1, nv, 6), tree_com,
+                      site_pos, w, w_pos, k_hand, omega, x0, xu, xv, vu, vv, kp, kd, c3, u3, v3,
+                      nrm, curvature, force, friction_k, sliding, stick_speed, rank_rtol, gain,
+                      _NO_POSTURE, _NO_POSTURE[:, 0], _NO_POSTURE[:, 0], 0.0,
+                      jac, jdot_qvel, rows, e, l, rdot, tau, volt, target, err, b, a, big_a, rank)
+    p = b.shape[1]
     if rank[0] == p:
         for j in range(nv):
             ctrl[j] = volt[0, j]

@@ -14,6 +14,7 @@ import pytest
 from bracemj import mjcompat
 from bracemj.batch import (
     RANK_LOST_CAUSE,
+    BatchEngine,
     ModelCache,
     cache_key,
     dof_chains,
@@ -313,6 +314,21 @@ def test_batch_equals_single_runs(batch_and_single):
     assert sum(len(s.braces) for s in single) == 1 + 1 + 2 + 2
     for i, (b, s) in enumerate(zip(batch, single, strict=True)):
         _assert_same(b.to_dict(), s.to_dict(), f"case {i}")
+
+
+def test_law_in_python_equals_single_runs(batch_and_single):
+    """Runs of one layout that are not contiguous in the batch make the engine evaluate the law
+    in Python (``PaperController.__call__``) instead of the compiled batch step
+    (:func:`bracemj.kernels_batch.batch_step`, which the batch above took): that too equals the
+    single runs (mj_jacSite, mj_solveM) to 1e-9."""
+    _, single = batch_and_single
+    cases = _equality_cases()
+    assert BatchEngine(cases[:1], models=ModelCache())._fused is not None
+    for loaded, plain in ((2, 0), (4, 3)):   # the loaded run's layout at both ends
+        order = [loaded, plain, loaded]
+        assert BatchEngine([cases[k] for k in order], models=ModelCache())._fused is None
+        for k, b in zip(order, run_batch([cases[k] for k in order], nthread=1), strict=True):
+            _assert_same(b.to_dict(), single[k].to_dict(), f"case {k}")
 
 
 def test_diverged_run_is_marked_and_others_unaffected():
