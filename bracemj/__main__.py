@@ -21,9 +21,9 @@ def run() -> int:
     signal.signal(signal.SIGINT, _exit_interrupted)
     from bracemj.cli import build_parser, main
 
-    build_parser()  # imports every subcommand's module
+    parser = build_parser()  # imports every subcommand's module
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    code = main()
+    code = main(parser=parser)
     # The work is done and written: a Ctrl-C now would only interrupt the interpreter's shutdown.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     return code

@@ -337,17 +337,22 @@ def _chosen(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argpar
         parser = actions[0].choices[getattr(args, actions[0].dest)]
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``bracemj`` console script."""
+def main(argv: Sequence[str] | None = None, *, parser: argparse.ArgumentParser | None = None) -> int:
+    """Entry point of the ``bracemj`` console script.
+
+    Args:
+        argv: The arguments (default: ``sys.argv[1:]``).
+        parser: :func:`build_parser`'s parser, if already built (``bracemj.__main__`` builds it
+            while Ctrl-C exits at once).
+    """
     try:
-        return _main(argv)
+        return _main(argv, build_parser() if parser is None else parser)
     except KeyboardInterrupt:  # also while the subcommands' modules are imported
         sys.stderr.write("bracemj: interrupted\n")
         return EXIT_INTERRUPTED
 
 
-def _main(argv: Sequence[str] | None) -> int:
-    parser = build_parser()
+def _main(argv: Sequence[str] | None, parser: argparse.ArgumentParser) -> int:
     args, extra = parser.parse_known_args(argv)
     if extra:
         _chosen(parser, args).error(f"unrecognized arguments: {' '.join(extra)}")

@@ -10,7 +10,8 @@ compiled once and then loaded from numba's on-disk cache.
 - :func:`task_terms`: the linear tasks' rows R = W J, their PD forces e, l = R^T e, the hand's
   target and error, and the sites' velocities J qdot;
 - :func:`force_law`: from B = J_c M^-1, A, a, rank(B) and the torque of Eq. 25;
-- :func:`null_space_torque`: tau_p = (I - R^+ R) raw, the posture task's projection;
+- :func:`posture_torque` and :func:`null_space_torque`: the posture task's joint PD and its
+  projection tau_p = (I - R^+ R) raw;
 - :func:`rank`: the numerical rank of B;
 - :func:`site_jacobians` and :func:`ld_solve`: the batched engine's state (site Jacobians and
   J̇ q̇ from ``cdof``, M^-1 applied to rows by MuJoCo's factorization ``qLD``).
@@ -215,6 +216,31 @@ def _rank(jc, brace_jac, rank_rtol):  # pragma: no cover - compiled
         if max(ev, 0.0) > bound:
             count += 1
     return count
+
+
+@numba.njit(**_JIT)
+def posture_torque(qref, kp, kd, qpos, qvel, rows, rtol, out):  # pragma: no cover - compiled
+    r"""The posture task's torque for every run: its joint PD projected off the other tasks' rows,
+
+    .. math::
+        \tau_p = (I - R^+ R)\,\bigl(K_p (q_{ref} - q) - K_d \dot q\bigr)
+
+    (the projection: :func:`null_space_torque`).
+
+    Args:
+        qref: q_ref, (n, nv) [rad].
+        kp, kd: K_p (n,) [N m/rad] and K_d (n,) [N m s/rad].
+        qpos, qvel: (n, nv) [rad, rad/s].
+        rows: R, the rows of the tasks before it, (n, k, nv).
+        rtol: The projection's relative rank threshold.
+        out: tau_p, (n, nv) [N m].
+    """
+    n, nv = qvel.shape
+    raw = np.empty((n, nv))
+    for r in range(n):
+        for j in range(nv):
+            raw[r, j] = kp[r] * (qref[r, j] - qpos[r, j]) - kd[r] * qvel[r, j]
+    null_space_torque(rows, raw, rtol, out)
 
 
 @numba.njit(**_JIT)

@@ -28,6 +28,28 @@ _JIT = kernels._JIT
 
 
 @numba.njit(**_JIT)
+def gather_state(sites, roots, qvel, qfrc_bias, qfrc_passive, subtree_com, site_xpos,
+                 qvel_out, bias, site_pos, tree_com):  # pragma: no cover - compiled
+    """Every run's state for :func:`law` from MjData arrays with a leading run axis (n, ...).
+
+    Args:
+        sites, roots: The hand and brace sites' ids and their trees' root bodies, (S,).
+        qvel, qfrc_bias, qfrc_passive, subtree_com, site_xpos: MjData's arrays, (n, ...).
+        qvel_out: Out, q̇ (n, nv) [rad/s] (a copy: MjData's is advanced by the next step).
+        bias: Out, qfrc_bias - qfrc_passive, (n, nv) [N m].
+        site_pos, tree_com: Out, the sites and their trees' centres of mass, (n, S, 3) [m].
+    """
+    for r in range(qvel.shape[0]):
+        for s in range(sites.shape[0]):
+            for c in range(3):
+                site_pos[r, s, c] = site_xpos[r, sites[s], c]
+                tree_com[r, s, c] = subtree_com[r, roots[s], c]
+        for j in range(qvel.shape[1]):
+            qvel_out[r, j] = qvel[r, j]
+            bias[r, j] = qfrc_bias[r, j] - qfrc_passive[r, j]
+
+
+@numba.njit(**_JIT)
 def law(chain, rowadr, rownnz, colind, time_s, qpos, qvel, qld, qld_diag_inv, bias, cdof, cdof_dot, tree_com,
         site_pos, w, w_pos, k_hand, omega, x0, xu, xv, vu, vv, kp, kd, c3, u3, v3,
         nrm, curvature, force, friction_k, sliding, stick_speed, rank_rtol, gain,
@@ -63,11 +85,8 @@ def law(chain, rowadr, rownnz, colind, time_s, qpos, qvel, qld, qld_diag_inv, bi
     kernels.task_terms(w, w_pos, k_hand, jac.reshape(n, 3 * ns, nv), site_pos.reshape(n, 3 * ns), qvel, time_s,
                        omega, x0, xu, xv, vu, vv, kp, kd, c3, u3, v3, rows, e, l, target, err, rdot)
     if qref.shape[1]:   # the posture task, last: l + (I - R^+ R) raw over the rows of the others
-        raw, projected = np.empty((n, nv)), np.empty((n, nv))
-        for r in range(n):
-            for j in range(nv):
-                raw[r, j] = kp_q[r] * (qref[r, j] - qpos[r, j]) - kd_q[r] * qvel[r, j]
-        kernels.null_space_torque(rows[:, :k], raw, projector_rtol, projected)
+        projected = np.empty((n, nv))
+        kernels.posture_torque(qref, kp_q, kd_q, qpos, qvel, rows[:, :k], projector_rtol, projected)
         for r in range(n):
             for j in range(nv):
                 l[r, j] = l[r, j] + projected[r, j]
@@ -114,14 +133,8 @@ def batch_step(chain, roots, sites, rowadr, rownnz, colind, time_s, qpos, qvel, 
     p, k = force.shape[1], kp.shape[1]
     e, l, rdot = np.empty((n, k)), np.empty((n, nv)), np.empty((n, 3 * ns))
     site_pos, tree_com, bias = np.empty((n, ns, 3)), np.empty((n, ns, 3)), np.empty((n, nv))
-    for r in range(n):
-        for s in range(ns):
-            for c in range(3):
-                site_pos[r, s, c] = site_xpos[r, sites[s], c]
-                tree_com[r, s, c] = subtree_com[r, roots[s], c]
-        for j in range(nv):
-            qvel_out[r, j] = qvel[r, j]
-            bias[r, j] = qfrc_bias[r, j] - qfrc_passive[r, j]
+    gather_state(sites, roots, qvel, qfrc_bias, qfrc_passive, subtree_com, site_xpos, qvel_out, bias, site_pos,
+                 tree_com)
     jac, jdot_qvel, rows = np.empty((n, ns, 3, nv)), np.empty((n, ns, 3)), np.empty((n, w.shape[0], nv))
     tau, target, b = np.empty((n, nv)), np.empty((n, 3)), np.empty((n, p, nv))
     a, big_a = np.empty((n, p)), np.empty((n, p, p))

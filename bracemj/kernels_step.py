@@ -55,16 +55,12 @@ def single_run_law(chain, roots, sites, rowadr, rownnz, colind,
             fields (a batch of one run).
         ctrl: MjData's ``ctrl``: set to ``volt`` while rank(B) = p.
     """
-    ns, nv = chain.shape
-    for s in range(ns):
-        for c in range(3):
-            site_pos[0, s, c] = site_xpos[sites[s], c]
-            tree_com[0, s, c] = subtree_com[roots[s], c]
+    nv = chain.shape[1]
     for j in range(qpos.shape[0]):
         q_out[0, j] = qpos[j]
-    for j in range(nv):
-        qvel_out[0, j] = qvel[j]
-        bias[0, j] = qfrc_bias[j] - qfrc_passive[j]
+    kernels_batch.gather_state(sites, roots, qvel.reshape(1, nv), qfrc_bias.reshape(1, nv),
+                               qfrc_passive.reshape(1, nv), subtree_com.reshape(1, *subtree_com.shape),
+                               site_xpos.reshape(1, *site_xpos.shape), qvel_out, bias, site_pos, tree_com)
     kernels_batch.law(chain, rowadr, rownnz, colind, time_s, q_out, qvel_out, qld.reshape(1, qld.shape[0]),
                       qld_diag_inv.reshape(1, nv), bias, cdof.reshape(1, nv, 6), cdof_dot.reshape(1, nv, 6), tree_com,
                       site_pos, w, w_pos, k_hand, omega, x0, xu, xv, vu, vv, kp, kd, c3, u3, v3,

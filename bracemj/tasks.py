@@ -22,7 +22,7 @@ from typing import Protocol
 
 import numpy as np
 
-from bracemj.kernels import null_space_torque
+from bracemj.kernels import posture_torque
 from bracemj.surfaces import Surface, perpendicular
 
 #: An eigenvalue of R R^T below this fraction of the largest belongs to a row that is a
@@ -176,10 +176,11 @@ class PostureTask:
 
     def evaluate(self, state, rdot: np.ndarray, prior_rows: np.ndarray) -> tuple[None, np.ndarray]:
         """(None: rows I, tau_p) (see :meth:`Task.evaluate`)."""
-        raw = (self.kp_Nm_per_rad[:, None] * (self.qref_rad - state.qpos)
-               - self.kd_Nms_per_rad[:, None] * state.qvel)
         # Rows that are combinations of others (rank(R) < k, e.g. a brace whose tangent moves the
         # hand) add nothing to the span (bracemj.kernels.null_space_torque).
-        projected = np.empty_like(raw)
-        null_space_torque(np.ascontiguousarray(prior_rows, dtype=float), raw, PROJECTOR_RTOL, projected)
+        c = np.ascontiguousarray
+        projected = np.empty(state.qvel.shape)
+        posture_torque(c(self.qref_rad, dtype=float), c(self.kp_Nm_per_rad, dtype=float),
+                       c(self.kd_Nms_per_rad, dtype=float), c(state.qpos, dtype=float), c(state.qvel, dtype=float),
+                       c(prior_rows, dtype=float), PROJECTOR_RTOL, projected)
         return None, projected

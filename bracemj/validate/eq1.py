@@ -379,10 +379,12 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
               "how far the pad's contact point is from the site the paper's term assumes (below "
               f"{LEVER_PREMISE_RATIO:g} the paper's term must help)", lever_ratio, "-"),
         Check("eq1.sliding.k_over_k0_rms", "RMS residual with K = mu / with K = 0: the paper's friction term must "
-              "help" + ("" if premise or not steady else f" (reported only: the lever-arm ratio {lever_ratio:.2g} is "
-                        f"above {LEVER_PREMISE_RATIO:g}, so the site's term need not beat ignoring friction)"),
-              rms_k / rms_0, "-", tolerance=1.0 if premise else None),
+              "help", rms_k / rms_0, "-", tolerance=1.0 if steady else None),
     ]
+    if steady and not premise:
+        checks = _premise_not_met(checks, prefix="eq1.sliding.k_over_k0_rms", why=f"the lever-arm ratio "
+                                  f"{lever_ratio:.2g} is above {LEVER_PREMISE_RATIO:g}, so the site's term need not "
+                                  "beat ignoring friction")
     checks += _per_brace("eq1.sliding.contact_point_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact "
                          "point (the lever arm included)", tr, (tr.fn_N - f_contact)[slides],
                          tol=SOFT_FRACTION_TOL if steady else None)
