@@ -28,7 +28,8 @@ if TYPE_CHECKING:
 
 #: Subcommand modules, each with ``add_parser(subparsers)``.
 COMMAND_MODULES: tuple[str, ...] = ("bracemj.cli.main", "bracemj.cli.sweep", "bracemj.cli.render",
-                                    "bracemj.cli.validate", "bracemj.cli.floor", "bracemj.cli.plot")
+                                    "bracemj.cli.validate", "bracemj.cli.floor", "bracemj.cli.plot",
+                                    "bracemj.cli.identify")
 
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1

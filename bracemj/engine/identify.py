@@ -513,6 +513,13 @@ class Identification:
     wall_time_s: float
     report: dict[str, Any]
 
+    def summary(self) -> dict[str, Any]:
+        """What a run's ``scenario["identification"]`` states: the phase's simulated and wall
+        time [s], the fit's rank and residuals (the ``[model]`` found is the scenario's ``model``)."""
+        keys = ("period_s", "rows", "parameters_fitted", "rank", "torque_residual_rms_Nm",
+                "current_step_residual_rms_A")
+        return {"duration_s": self.duration_s, "wall_time_s": self.wall_time_s, **{k: self.report[k] for k in keys}}
+
 
 def fit_mechanics(q_rad: np.ndarray, current_A: np.ndarray, *, period_s: float, ideal: bool, rows: np.ndarray,
                   base: mujoco.MjModel, torque_per_A: np.ndarray) -> tuple[LinearFit, np.ndarray]:

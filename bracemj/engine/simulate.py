@@ -21,6 +21,7 @@ from bracemj.core.case import SETTLE_TIME_S, Case, paper_case
 from bracemj.core.model import Arm, build_model, check_arm
 from bracemj.engine import driver
 from bracemj.engine.driver import BLOCK_STEPS
+from bracemj.engine.identify import identify
 from bracemj.engine.loop import ClosedLoop
 from bracemj.engine.summary import RunningSummary, RunSummary, motor_constants, tangential_drift
 from bracemj.errors import ContactLostWarning, SimulationDiverged
@@ -306,6 +307,12 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
              progress: Callable[[float], None] | None = None) -> Result:
     """Run one case to its end.
 
+    With ``case.robust`` the run starts with the identification phase
+    (:func:`bracemj.engine.identify.identify` on the free arm, the plant's sensors only): the
+    braced run's controller then has the ``[model]`` found (``Result.case.model``), its wall time
+    is added to the summary's and its duration, fit and residual are in the summary's
+    ``scenario["identification"]``; the energy and every other figure are the braced run's alone.
+
     Args:
         case: What to run (default: the paper's Sec. 4.1 braced case).
         record_every: Keep every k-th step in ``Result.series`` (the summary uses every step).
@@ -326,10 +333,14 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
     case = paper_case() if case is None else case
     if isinstance(record_every, bool) or not isinstance(record_every, int) or record_every < 1:
         raise CaseError(f"record_every must be a whole number >= 1, got {record_every!r}")
+    if arm is not None:
+        check_arm(arm, case)
+    found = None
+    if case.robust:   # the identification phase first, on the free arm and the plant's sensors
+        found = identify(case)
+        case, arm = case.replace(model=found.corrections), None
     if arm is None:
         arm = build_model(case)
-    else:
-        check_arm(arm, case)
     _check_before_run(case, arm, record_every=record_every)
     loop = ClosedLoop(arm, case)
     rows = StepRows(loop, block=min(BLOCK_STEPS, case.steps))
@@ -338,6 +349,9 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
     probes = (rows, summary_probe, series) + (() if progress is None else (_Progress(progress, steps=case.steps),))
     wall = driver.run(loop, case.steps, probes=probes, block_steps=BLOCK_STEPS)
     summary = summary_probe.summary(case=case, arm=arm, steps=case.steps, wall_time_s=wall)
+    if found is not None:
+        summary.wall_time_s += found.wall_time_s
+        summary.scenario["identification"] = found.summary()
     if summary.contact_lost_s:
         warnings.warn(f"brace contact lost for {summary.contact_lost_s:.3f} s of the braced run "
                       f"(first at t = {summary.contact_lost_first_s:.3f} s)", ContactLostWarning, stacklevel=2)

@@ -40,6 +40,7 @@ from bracemj.atomic import atomic_path, atomic_write_bytes
 from bracemj.core import compat
 from bracemj.core.case import Case
 from bracemj.core.model import build_model
+from bracemj.engine.identify import identify
 from bracemj.engine import driver
 from bracemj.engine.loop import ClosedLoop
 from bracemj.engine.simulate import Eq1Residuals
@@ -363,6 +364,8 @@ def run_online(case: Case, *, optimizer: Optimizer | str | None = None, schedule
         raise CaseError(f"record_every must be a whole number >= 1, got {record_every!r}")
     if optimizer is not None:
         check_brace(case, settings.brace)
+    found = identify(case) if case.robust else None   # robust = true: the identification phase first
+    case = case if found is None else case.replace(model=found.corrections)
     model_case = schedule.model_case(case) if schedule is not None else case
     built = build_model(model_case)
     if built.internal is not None:   # the controller's model knows the case's load, not the schedule's
@@ -379,6 +382,9 @@ def run_online(case: Case, *, optimizer: Optimizer | str | None = None, schedule
     wall = driver.run(loop, case.steps, probes=(loads, rows, mover, estimates), block_steps=settings.tick_steps)
     (summary,) = rows.running.summaries([case], [arm], steps=case.steps)
     summary.wall_time_s = wall
+    if found is not None:
+        summary.wall_time_s += found.wall_time_s
+        summary.scenario["identification"] = found.summary()
     rows.residuals.write(summary)
     opt_wall = (optimizer.wall_s if optimizer is not None else 0.0) + \
         (estimates.wall_s if isinstance(optimizer, Lookahead) else 0.0)
