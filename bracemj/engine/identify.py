@@ -111,6 +111,8 @@ EDGE_S = 0.5
 ROW_PERIOD_S = 0.005
 #: Rows of a joint slower than this are left out (the stiction band) [rad/s].
 MIN_SPEED_RAD_PER_S = 0.05
+#: A row is near a joint's turn while its smoothed sign of the velocity is off ±1 by more than this [-].
+TURN_TOLERANCE = 1e-3
 #: Weight of a centre-of-mass shift of 1 m against a relative mass change of 1 in the
 #: minimum-deviation resolution of the unidentifiable directions [1/m].
 COM_SHIFT_WEIGHT = 1.0e4
@@ -132,7 +134,8 @@ def _fade(t_s: float) -> tuple[float, float, float]:
     s = min(t_s / RAMP_S, 1.0)
     if s >= 1.0:
         return 1.0, 0.0, 0.0
-    return s**3 * (10 - 15 * s + 6 * s * s), 30 * s * s * (1 - s) ** 2 / RAMP_S, 60 * s * (1 - s) * (1 - 2 * s) / RAMP_S**2
+    w = s**3 * (10 - 15 * s + 6 * s * s)
+    return w, 30 * s * s * (1 - s) ** 2 / RAMP_S, 60 * s * (1 - s) * (1 - 2 * s) / RAMP_S**2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,7 +260,7 @@ def record_excitation(case: Case, *, duration_s: float) -> Recording:
     data = initial_data(free, arm)
     side = MeasuredSide(arm, free, plant_data=data)
     t_period = side.chain.period_s
-    periods = int(round(duration_s / t_period))
+    periods = round(duration_s / t_period)
     kk = model.gear * model.motorconst_Nm_per_A
     omega = 2 * math.pi * TRACKING_HZ
     mass = np.zeros((model.model.nv, model.model.nv))
@@ -298,7 +301,7 @@ def _smoothed(rec: Recording) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _rows(rec: Recording, *, stride: int) -> np.ndarray:
     """The periods k used (1 <= k <= K - 2, :data:`EDGE_S` off each end), every ``stride``-th."""
-    edge = max(1, int(round(EDGE_S / rec.period_s)))
+    edge = max(1, round(EDGE_S / rec.period_s))
     return np.arange(edge, rec.q_rad.shape[0] - 1 - edge, stride)
 
 
@@ -529,10 +532,13 @@ def fit_mechanics(q_rad: np.ndarray, current_A: np.ndarray, *, period_s: float, 
     v, v_next = (q_rad[rows] - q_rad[rows - 1]) / t, (q_rad[rows + 1] - q_rad[rows]) / t
     a = (v_next - v) / t
     # The friction's sign jumps where a joint turns: smoothed like the current it is read from.
-    sign = np.sign(np.diff(q_rad, axis=0, append=q_rad[-1:]))
-    tau0, cols = regressor(base, q_rad[rows], v, a, _smooth(sign, period_s=t, ideal=ideal)[rows])
+    sign = _smooth(np.sign(np.diff(q_rad, axis=0, append=q_rad[-1:])), period_s=t, ideal=ideal)[rows]
+    tau0, cols = regressor(base, q_rad[rows], v, a, sign)
     y = torque_per_A * current_A[rows + 1] - tau0
-    moving = (np.abs(v) > MIN_SPEED_RAD_PER_S) & (np.abs(v_next) > MIN_SPEED_RAD_PER_S) & (v * v_next > 0)
+    # Rows of a turning joint are left out: slower than MIN_SPEED_RAD_PER_S, or so near a turn that the
+    # smoothing spreads the friction's jump into them (where MuJoCo's soft friction is not the sign's).
+    moving = ((np.abs(v) > MIN_SPEED_RAD_PER_S) & (np.abs(v_next) > MIN_SPEED_RAD_PER_S) & (v * v_next > 0)
+              & (np.abs(sign) >= 1.0 - TURN_TOLERANCE))
     x = cols[moving]
     return minimum_norm_fit(x, y[moving]), x
 
@@ -580,7 +586,7 @@ def identify(case: Case, *, duration_s: float = DEFAULT_DURATION_S) -> Identific
     q, current, voltage = _smoothed(rec)
     motors = fit_motors(q, current, voltage, period_s=rec.period_s, gear=model.gear, rows=_rows(rec, stride=1))
     base = regression_base(model.model)
-    rows = _rows(rec, stride=max(1, int(round(ROW_PERIOD_S / rec.period_s))))
+    rows = _rows(rec, stride=max(1, round(ROW_PERIOD_S / rec.period_s)))
     fit, x = fit_mechanics(q, current, period_s=rec.period_s, ideal=rec.ideal, rows=rows, base=base,
                            torque_per_A=model.gear * motors.motorconst_Nm_per_A)
     bodies, report = _body_corrections(fit, x, base=base, file=file_arm.model)

@@ -40,8 +40,8 @@ from bracemj.atomic import atomic_path, atomic_write_bytes
 from bracemj.core import compat
 from bracemj.core.case import Case
 from bracemj.core.model import build_model
-from bracemj.engine.identify import identify
 from bracemj.engine import driver
+from bracemj.engine.identify import identify
 from bracemj.engine.loop import ClosedLoop
 from bracemj.engine.simulate import Eq1Residuals
 from bracemj.engine.summary import RunningSummary, RunSummary, motor_constants
