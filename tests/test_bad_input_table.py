@@ -151,6 +151,13 @@ BAD_INPUTS: tuple[str, ...] = (
     "floor --load -1",
     "floor --out a_file",
     "floor --sampl 5",
+    # identify
+    "identify",
+    "identify --out found --case missing_case",
+    "identify --out found --duration -1",
+    "identify --out found --duration 2",
+    "identify --out a_file",
+    "identify --out found --dur 5",
 )
 
 #: Functions that start the work of a command, or run in every step of every simulation (the
@@ -164,6 +171,7 @@ WORK: tuple[tuple[str, str], ...] = (
     ("bracemj.studies.floor", "energy_floor"),
     ("bracemj.view.plot", "plot_run"),
     ("bracemj.view.viewer", "_open_display"),
+    ("bracemj.engine.identify", "record_excitation"),
 )
 
 

@@ -49,14 +49,15 @@ def test_mass_and_inertia_columns_are_exact_differences_and_com_columns_derivati
     tau0, cols = idf.regressor(base, q, v, a, s)
     bodies = idf.identified_bodies(base)
     scale = np.abs(tau0).max()
+    big = 0.02   # 20x the columns' own step
     for i, b in enumerate(bodies):
         k0 = 7 * i
-        big = 0.02
-        changed = idf._changed(base, lambda m, b=b: m.body_mass.__setitem__(b, base.body_mass[b] * (1 + big)))
-        assert np.allclose(idf._inverse(changed, q, v, a) - tau0, big * cols[:, :, k0], rtol=0, atol=COLUMN_RTOL * scale)
+        heavier = idf._changed(base, lambda m, b=b: m.body_mass.__setitem__(b, base.body_mass[b] * (1 + big)))
+        assert np.allclose(idf._inverse(heavier, q, v, a) - tau0, big * cols[:, :, k0], rtol=0,
+                           atol=COLUMN_RTOL * scale)
         ref = base.body_inertia[b].max()
-        changed = idf._changed(base, lambda m, b=b, ref=ref: m.body_inertia.__setitem__((b, 0),
-                                                                                      base.body_inertia[b, 0] + big * ref))
+        changed = idf._changed(base, lambda m, b=b, ref=ref: m.body_inertia.__setitem__(
+            (b, 0), base.body_inertia[b, 0] + big * ref))
         expected = big * idf.INERTIA_WEIGHT * cols[:, :, k0 + 4]
         assert np.allclose(idf._inverse(changed, q, v, a) - tau0, expected, rtol=0, atol=COLUMN_RTOL * scale)
         for k in range(3):
