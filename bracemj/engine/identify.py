@@ -119,6 +119,9 @@ COM_SHIFT_WEIGHT = 1.0e4
 #: Weight of a relative change of a principal inertia (about the centre of mass, relative to the
 #: body's largest) against a relative mass change, likewise [-].
 INERTIA_WEIGHT = 1.0e2
+#: Smallest inertia scale written: an inertia about the centre of mass fitted below this share of
+#: the MJCF's is the noise of a weakly excited parameter (it must stay > 0), not a body [-].
+MIN_INERTIA_SCALE = 0.1
 #: Relative cut-off of the singular values: smaller ones are the unidentifiable directions [-].
 RANK_RCOND = 1.0e-9
 #: Relative step of the mass and inertia columns and the centre-of-mass step [m] (the columns
@@ -559,6 +562,11 @@ def _body_corrections(fit: LinearFit, x: np.ndarray, *, base: mujoco.MjModel, fi
         u, w = (cols @ file.body_inertia[b], cols @ principal)   # (the columns' common scale cancels)
         scale = float(u @ w / (u @ u)) if u @ u > 0.0 else float(base.body_inertia[b, 0] / file.body_inertia[b, 0])
         name = base.body(b).name
+        if not m > 0.0:
+            raise ModelError(f"the identification found a mass of {m:g} kg for body {name!r}; the excitation did not "
+                             "show its weight (a longer duration excites it better)")
+        report[f"{name}.inertia_scale_fitted"] = scale
+        scale = max(scale, MIN_INERTIA_SCALE)
         out[name] = BodyCorrection(mass_scale=m / float(file.body_mass[b]), inertia_scale=scale,
                                    com_shift_m=tuple((c - file.body_ipos[b]).tolist()))
         units = (float(base.body_mass[b]), *(1.0 / COM_SHIFT_WEIGHT,) * 3, *(ref / INERTIA_WEIGHT,) * 3)
