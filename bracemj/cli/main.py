@@ -109,7 +109,8 @@ _CASE_OPTIONS: dict[str, tuple[str, dict, str]] = {
                                   help="a [sensors] key (what the controller sees and when), e.g. "
                                        "control_period_s=0.001; repeatable"), "robot"),
     "robust": ("--robust", dict(action="store_true", default=None,
-                                help="observe the brace force from the measured currents and correct f_nd "
+                                help="identify the model from the sensors on the free arm first, then observe "
+                                     "the brace force from the measured currents and correct f_nd "
                                      "(case key robust = true; docs/robustness.md)"), "robot"),
 }
 _GROUP_TITLES = {"case": "case (default: the paper's Sec. 4.1 braced case; see 'bracemj cases')",

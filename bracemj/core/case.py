@@ -464,8 +464,9 @@ class Case:
             Its surfaces, surface friction and hand load are the case's own (``[[brace]]``,
             ``load_kg``), so :data:`MODEL_REFUSED` keys are refused here.
         sensors: What the controller sees and when (``[sensors]``; default: the plant's state, exactly).
-        robust: The force observer and the integral correction of f_nd (:mod:`bracemj.engine.observer`)
-            on the measured model.
+        robust: Identify the model from the sensors on the free arm first (:mod:`bracemj.engine.identify`),
+            then run with the force observer and the integral correction of f_nd
+            (:mod:`bracemj.engine.observer`) on the identified model.
         base_dir: Folder that a relative ``mjcf`` is relative to (the case file's).
     """
 
