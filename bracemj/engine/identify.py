@@ -231,7 +231,6 @@ class Recording:
         current_A: Measured currents, (K, n) [A].
         voltage_V: The voltage the motors got over each period (the controller's command), (K, n) [V].
         ideal: Whether the sensors were ideal (then nothing is smoothed).
-        wall_time_s: Wall-clock time of the excitation run [s].
     """
 
     period_s: float
@@ -239,7 +238,6 @@ class Recording:
     current_A: np.ndarray
     voltage_V: np.ndarray
     ideal: bool
-    wall_time_s: float
 
 
 def free_case(case: Case) -> Case:
@@ -268,7 +266,6 @@ def record_excitation(case: Case, *, duration_s: float) -> Recording:
     omega = 2 * math.pi * TRACKING_HZ
     mass = np.zeros((model.model.nv, model.model.nv))
     rows = np.zeros((3, periods, model.model.nu))
-    start = time.perf_counter()
     for k in range(periods):
         side.measure()
         q, qdot, current = side.measurement
@@ -286,7 +283,7 @@ def record_excitation(case: Case, *, duration_s: float) -> Recording:
     if not np.isfinite(rows).all():
         raise ModelError("the identification's excitation diverged")
     return Recording(period_s=t_period, q_rad=rows[0], current_A=rows[1], voltage_V=rows[2],
-                     ideal=free.sensors.is_ideal, wall_time_s=time.perf_counter() - start)
+                     ideal=free.sensors.is_ideal)
 
 
 def _smooth(x: np.ndarray, *, period_s: float, ideal: bool) -> np.ndarray:
