@@ -46,7 +46,8 @@ with z per arm body (mass relative to the model's, centre-of-mass shift, princip
 and every column of Y a difference of ``mj_inverse`` on the model with a unit change of one
 parameter (exact: the mass and the inertia enter linearly, the centre of mass quadratically, so
 a central difference is its exact derivative). Rows of a joint slower than
-:data:`MIN_SPEED_RAD_PER_S` (the stiction band, where the friction is not ±F) are left out.
+:data:`MIN_SPEED_RAD_PER_S` or within the smoothing's reach of a turn (:data:`TURN_TOLERANCE`:
+where MuJoCo's soft friction is not ±F) are left out.
 
 **What a planar arm shows.** Of each body's mass m, first moment m c and inertia, the joint
 torques of a planar arm (parallel joint axes, gravity in the plane) see 3 base parameters per
@@ -54,9 +55,10 @@ link: the first moments in the plane grouped with the masses beyond (MY_j + l_j 
 MZ_j) and the inertia about the joint axis grouped likewise (XX_j + l_j² Σ_{i>j} m_i). The
 masses themselves, the first moment along the axis and the other inertias are not
 identifiable. The fit resolves the null space by the smallest deviation from the model in the
-scaled coordinates above, a centre-of-mass shift weighted :data:`COM_SHIFT_WEIGHT` times a
-relative mass change: of the dynamically equal models, the one that changes masses rather than
-moves centres of mass. Any of them gives the same joint-space dynamics, all the law reads.
+scaled coordinates above, a centre-of-mass shift weighted :data:`COM_SHIFT_WEIGHT` and a relative
+change of a principal inertia :data:`INERTIA_WEIGHT` times a relative mass change: of the
+dynamically equal models, the one that changes masses and keeps the centres of mass and the
+inertias about them. Any of them gives the same joint-space dynamics, all the law reads.
 """
 
 from __future__ import annotations
