@@ -14,8 +14,9 @@ a 10 s run has 7 s of them), and writes
 
     python experiments/robustness.py [--duration S] [--robust]
 
-``--robust`` runs every case with ``robust = true`` (the force observer and the correction of
-f_nd, bracemj/engine/observer.py) and writes ``robustness_robust.json`` and ``robustness_robust.png``.
+``--robust`` runs every case with ``robust = true`` (the identification of the model from the
+sensors first, bracemj/engine/identify.py, then the force observer and the correction of f_nd,
+bracemj/engine/observer.py) and writes ``robustness_robust.json`` and ``robustness_robust.png``.
 """
 
 from __future__ import annotations
