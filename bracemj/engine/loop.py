@@ -115,7 +115,8 @@ class ClosedLoop:
         are this loop's buffers, overwritten by the next step)."""
         if self._last_state is None and self.command is not None:
             g = self._gathered
-            self._last_state = State(self._time_s, g.qpos, g.qvel, g.bias, g.site_pos, g.jac, g.jdot_qvel[:, 1:])
+            self._last_state = State(self._time_s, g.qpos, g.qvel, g.bias, g.site_pos, g.jac, g.jdot_qvel[:, 1:],
+                                     self._data_arrays.act.copy())
         return self._last_state
 
     def record_dtype(self) -> np.dtype:
@@ -182,7 +183,8 @@ class ClosedLoop:
         qvel = d.qvel.copy()
         # Positional, and ndarray methods rather than numpy functions: a few hundred ns each per step.
         return State(float(d.time), d.qpos.copy()[None], qvel[None], (d.qfrc_bias - d.qfrc_passive)[None],
-                     d.site_xpos.take(self._site_index, axis=0)[None], self._jac, self._jacdot.dot(qvel)[None])
+                     d.site_xpos.take(self._site_index, axis=0)[None], self._jac, self._jacdot.dot(qvel)[None],
+                     d.act.copy()[None])
 
     def set_braced(self, braced: bool) -> None:
         """Switch the force law on or off (the viewer's F9), the surfaces' collisions with it.

@@ -52,12 +52,13 @@ class DataArrays(NamedTuple):
     cdof_dot: np.ndarray
     subtree_com: np.ndarray
     site_xpos: np.ndarray
+    act: np.ndarray
     ctrl: np.ndarray
 
 
 #: MjData's names of :class:`DataArrays`' fields.
 DATA_FIELDS = ("qpos", "qvel", "qLD", "qLDiagInv", "qfrc_bias", "qfrc_passive", "cdof", "cdof_dot", "subtree_com",
-               "site_xpos", "ctrl")
+               "site_xpos", "act", "ctrl")
 
 
 class GatheredState(NamedTuple):

@@ -16,7 +16,9 @@ parameters (:class:`bracemj.law.params.LawParams`), in three calls: :func:`task_
    (:func:`bracemj.law.kernels.ld_solve`);
 7. the force law (Eqs. 17-19, 25; :func:`bracemj.law.kernels.force_law`), with the joints' dry
    friction as the law models it (:func:`bracemj.law.kernels.dry_friction`) in its bias where
-   the model file states any (``LawParams.dry``).
+   the model file states any (``LawParams.dry``);
+8. the voltage: v = K_v tau, or under the contact law its current loop
+   (:func:`bracemj.law.contact.current_loop_voltage`).
 
 Two compiled callers run them: :func:`bracemj.engine.kernels_step.control_step` gathers the state
 from MjData's arrays first and solves with ``qLD`` (the single run, the batched engine), and
@@ -36,7 +38,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from bracemj.law import kernels
+from bracemj.law import contact, kernels
 
 _JIT = kernels._JIT
 
@@ -89,6 +91,8 @@ class LawState(NamedTuple):
             :func:`bracemj.engine.kernels_step.control_step` only: :func:`law_before_mass` leaves the
             mass solve to its caller).
         rowadr, rownnz, colind: The model's ``M_rowadr``, ``M_rownnz``, ``M_colind`` (of ``qLD``).
+        current: The motors' currents I, (n, nv) [A] (MuJoCo's ``act``; read by the contact law's
+            current loop only, :func:`bracemj.law.contact.current_loop_voltage`).
     """
 
     qpos: np.ndarray
@@ -102,6 +106,7 @@ class LawState(NamedTuple):
     rowadr: np.ndarray
     rownnz: np.ndarray
     colind: np.ndarray
+    current: np.ndarray
 
 
 class LawOut(NamedTuple):
@@ -109,7 +114,7 @@ class LawOut(NamedTuple):
 
     Attributes:
         tau: (n, nv) [N m] (NaN for a run with p > 1 whose B lost rank).
-        volt: v = K_v tau, (n, nv) [V].
+        volt: v = K_v tau (the contact law: its current loop's), (n, nv) [V].
         target: r_d(t), (n, 3) [m].
         err: ||r_d - r|| along the hand's rows, (n,) [m].
         b: B = J_c M^-1, (n, p, nv) [1/(kg m)].
@@ -201,6 +206,8 @@ def force_torque(params, state, l, rdot, nrm, curvature, jc, b, out):  # pragma:
             for i in range(p):
                 for j in range(nv):
                     out.a[r, i] -= out.b[r, i, j] * comp[r, j]
+    if prm.current_loop.shape[2]:   # the contact law's voltage stage
+        contact.current_loop_voltage(prm.current_loop, state.qvel, state.current, out.tau, out.volt)
 
 
 @numba.njit(**_JIT)

@@ -12,6 +12,19 @@ whose singular values exceed :data:`~bracemj.law.params.RANK_RTOL` times ||J||_F
 a row the arm cannot move, such as the tangent out of a planar arm's plane, is dropped); the
 kept directions are T U_k, constant on a plane. The rows of all braces leave the hand task
 n - sum_i (1 + k_i) >= d_h joints (:func:`contact_tangents` checks it when the case loads).
+
+The contact law also realizes its torque through the motors' electrical model (its voltage
+stage, :func:`current_loop_voltage`): with the paper's v = K_v tau the torque k K I lags the
+commanded tau by the winding's L/R (0.17 s) and loses the back EMF k K qdot, which moves the
+normal force by up to 0.6 N at f_nd = 30 N on the paper's arm. A current loop on the model's
+motor constants (R, L, k K) tracks I_d = tau / (k K) with the time constant T_c instead:
+
+.. math::
+    v = R I_d + k K \dot q + K_c (I_d - I),\qquad K_c = \max(0, L / T_c - R),
+
+so that L dI/dt = (R + K_c)(I_d - I): the current follows I_d with T_c = L / (R + K_c), and at
+I = I_d the voltage is the steady one, k K I = tau. T_c is :data:`CURRENT_LOOP_PERIODS` control
+periods (times 1 + the command's delay in periods, :func:`current_loop_gains`).
 """
 
 from __future__ import annotations
@@ -19,13 +32,21 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import mujoco
+import numba
 import numpy as np
 
 from bracemj.core.case import Case
 from bracemj.core.model import Arm, site_plane_normal, task_axes
 from bracemj.core.surfaces import perpendicular
 from bracemj.errors import CaseError
+from bracemj.law.kernels import _JIT
 from bracemj.law.params import RANK_RTOL
+
+#: T_c of the contact law's current loop in control periods T [-]. The loop's current error
+#: decays by 1 - T/T_c per period (the winding integrated exactly with v held, v read at the
+#: period's start): 5 gives 0.8, monotone and far from the period's stability limit T_c = T/2,
+#: while T_c = 5 ms at T = 1 ms is 33 times shorter than the paper motor's L/R.
+CURRENT_LOOP_PERIODS = 5.0
 
 
 def contact_tangents(case: Case, arm: Arm, data: mujoco.MjData) -> list[np.ndarray]:
@@ -72,3 +93,48 @@ def _check_rows(case: Case, arm: Arm, data: mujoco.MjData, tangents: Sequence[np
     if n - rows < d_h:
         raise CaseError(f"case {case.name!r}: force_law 'contact' needs n - sum(1 + k_i) >= d_h, here {n} - {rows} = "
                         f"{n - rows} < {d_h} (hand); use force_law 'normal' on a brace or add joints")
+
+
+def current_loop_gains(*, resistance_ohm: np.ndarray, inductance_H: np.ndarray, torque_per_A: np.ndarray,
+                       period_s: float, delay_periods: int) -> np.ndarray:
+    r"""The contact law's current loop (:func:`current_loop_voltage`) for one run's motors.
+
+    .. math::
+        T_c = N T (1 + d),\qquad K_c = \max(0, L / T_c - R)
+
+    with N = :data:`CURRENT_LOOP_PERIODS`, T the control period and d the command's delay in
+    periods (a delayed loop needs the longer T_c to stay monotone).
+
+    Args:
+        resistance_ohm: R per motor, (nv,) [Ohm].
+        inductance_H: L per motor, (nv,) [H].
+        torque_per_A: k K per motor, (nv,) [N m/A = V s/rad].
+        period_s: T [s].
+        delay_periods: d [-].
+
+    Returns:
+        (3, nv): (R + K_c) / (k K) [V/(N m)], k K [V s/rad], K_c [Ohm].
+    """
+    tc = CURRENT_LOOP_PERIODS * period_s * (1 + delay_periods)
+    loop = np.maximum(0.0, np.asarray(inductance_H, dtype=float) / tc - resistance_ohm)
+    return np.stack([(resistance_ohm + loop) / torque_per_A, np.asarray(torque_per_A, dtype=float), loop])
+
+
+@numba.njit(**_JIT)
+def current_loop_voltage(loop, qvel, current, tau, volt):  # pragma: no cover - compiled
+    r"""The contact law's voltage stage, for every run: the current loop toward I_d = tau / (k K),
+
+    .. math::
+        v = \frac{R + K_c}{k K}\,\tau + k K \dot q - K_c I.
+
+    Args:
+        loop: :func:`current_loop_gains` per run, (3, n, nv).
+        qvel: q̇, (n, nv) [rad/s].
+        current: The motors' currents I, (n, nv) [A].
+        tau: The law's torque, (n, nv) [N m].
+        volt: Out, (n, nv) [V].
+    """
+    n, nv = tau.shape
+    for r in range(n):
+        for j in range(nv):
+            volt[r, j] = loop[0, r, j] * tau[r, j] + loop[1, r, j] * qvel[r, j] - loop[2, r, j] * current[r, j]

@@ -56,6 +56,8 @@ class State(NamedTuple):
         site_pos_m: Positions of the hand and brace sites (in that order), (n, 1 + p, 3) [m].
         site_jac: Their translational Jacobians, (n, 1 + p, 3, nv) [m/rad].
         brace_jdot_qvel: Jdot_i qdot of each brace site, (n, p, 3) [m/s^2].
+        current_A: The motors' currents I, (n, nv) [A] (None: not measured; the contact law's
+            current loop needs them).
     """
 
     time_s: float
@@ -65,6 +67,7 @@ class State(NamedTuple):
     site_pos_m: np.ndarray
     site_jac: np.ndarray
     brace_jdot_qvel: np.ndarray
+    current_A: np.ndarray | None = None
 
 
 class Command(NamedTuple):
@@ -130,13 +133,16 @@ class PaperController:
         contact_tangents: Per brace, the tangent rows (k_i, 3) [-] its contact law sets
             (:func:`bracemj.law.contact.contact_tangents`; none: the normal law).
         friction_mu: The braces' surfaces' mu per run, (n, p) [-] (the contact law's cone).
+        current_loop: The contact law's current loop per run, (3, n, nv)
+            (:func:`bracemj.law.contact.current_loop_gains`; None: v = K_v tau).
         params: The compiled law's parameters.
     """
 
     def __init__(self, *, braced: bool, surfaces: Sequence[Surface], force_N: np.ndarray, friction_K: np.ndarray,
                  stick_speed_m_per_s: np.ndarray, tasks: Sequence[Task], voltage_gain_V_per_Nm: np.ndarray,
                  n_sites: int, joint_friction_Nm: np.ndarray | None = None,
-                 contact_tangents: Sequence[np.ndarray] = (), friction_mu: np.ndarray | None = None) -> None:
+                 contact_tangents: Sequence[np.ndarray] = (), friction_mu: np.ndarray | None = None,
+                 current_loop: np.ndarray | None = None) -> None:
         self.braced = braced
         self.surfaces = tuple(surfaces)
         self.force_N = _contiguous(force_N)
@@ -149,6 +155,7 @@ class PaperController:
                                   else _contiguous(joint_friction_Nm))
         self.contact_tangents = tuple(contact_tangents)
         self.friction_mu = np.zeros_like(self.force_N) if friction_mu is None else _contiguous(friction_mu)
+        self.current_loop = None if current_loop is None else _contiguous(current_loop)
         self.params = self._law_params()
         self._before_mass = self._after_mass = None   # bound on first use (law.compiled.bind)
 
@@ -174,15 +181,17 @@ class PaperController:
                           friction_K=self.friction_K[:, :p], stick_speed_m_per_s=self.stick_speed_m_per_s[:p],
                           voltage_gain_V_per_Nm=self.voltage_gain_V_per_Nm, n_sites=self.n_sites,
                           joint_friction_Nm=self.joint_friction_Nm,
-                          contact_tangents=self.contact_tangents if p else (), friction_mu=self.friction_mu[:, :p])
+                          contact_tangents=self.contact_tangents if p else (), friction_mu=self.friction_mu[:, :p],
+                          current_loop=self.current_loop if p else None)
 
     @classmethod
     def for_cases(cls, cases: Sequence[Case], *, tasks: Sequence[Task], voltage_gain_V_per_Nm: np.ndarray,
-                  joint_friction_Nm: np.ndarray | None = None, contact_tangents: Sequence[np.ndarray] = ()
-                  ) -> PaperController:
+                  joint_friction_Nm: np.ndarray | None = None, contact_tangents: Sequence[np.ndarray] = (),
+                  current_loop: np.ndarray | None = None) -> PaperController:
         """The controller of runs that share an arm layout, braces' sites and surfaces;
         ``joint_friction_Nm`` (n, nv) [N m] the joints' dry friction it compensates (None: none),
-        ``contact_tangents`` the contact law's tangent rows per brace (empty: the normal law)."""
+        ``contact_tangents`` the contact law's tangent rows per brace (empty: the normal law),
+        ``current_loop`` (3, n, nv) the contact law's current loop (None: v = K_v tau)."""
         first = cases[0]
         surfaces = batch_surfaces(cases)
         p = len(surfaces)
@@ -198,6 +207,7 @@ class PaperController:
             n_sites=1 + len(first.braces),
             joint_friction_Nm=joint_friction_Nm,
             contact_tangents=contact_tangents,
+            current_loop=current_loop,
             friction_mu=_stacked(cases, lambda c: [b.friction for b in c.active_braces]).reshape(len(cases), p),
         )
 
@@ -228,8 +238,11 @@ class PaperController:
         n, nv = state.qvel.shape
         p = self.p
         c = _contiguous
+        if self.params.current_loop.shape[2] and state.current_A is None:
+            raise CaseError("the contact law's current loop needs the motors' currents (State.current_A)")
+        current = _NO_CURRENT if state.current_A is None else c(state.current_A)
         law_state = LawState(c(state.qpos), c(state.qvel), c(state.bias), c(state.site_pos_m), c(state.site_jac),
-                                   _site_jdot_qvel(state), _NO_MASS, _NO_MASS, _NO_INDEX, _NO_INDEX, _NO_INDEX)
+                             _site_jdot_qvel(state), _NO_MASS, _NO_MASS, _NO_INDEX, _NO_INDEX, _NO_INDEX, current)
         out = law_outputs(n=n, nv=nv, p=p)
         t = float(state.time_s)
         if self._before_mass is None:
@@ -249,6 +262,8 @@ class PaperController:
 
 #: The mass arrays of a state whose caller applies M^-1 (:func:`bracemj.law.compiled.law_before_mass`).
 _NO_MASS = np.zeros((1, 0))
+#: The currents of a state that has none (read only by the contact law's current loop).
+_NO_CURRENT = np.zeros((1, 0))
 #: The empty index arrays of a state whose M^-1 is given (no ``qLD`` structure).
 _NO_INDEX = np.zeros(0, dtype=np.int64)
 

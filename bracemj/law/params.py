@@ -72,6 +72,8 @@ class LawParams(NamedTuple):
         tangent_target: u^T r_t of its brace's target, (n, m) [m].
         tangent_gains: K_p, K_d of its brace's tangential task, (2, n, m) [N/m; N s/m].
         cone_limit: Per brace, :data:`CONTACT_CONE_SHARE` mu f_nd, (n, p) [N].
+        current_loop: The contact law's current loop per run and motor, (3, n, nv)
+            (:func:`bracemj.law.contact.current_loop_gains`); (3, n, 0): v = K_v tau.
     """
 
     w: np.ndarray
@@ -103,6 +105,7 @@ class LawParams(NamedTuple):
     tangent_target: np.ndarray
     tangent_gains: np.ndarray
     cone_limit: np.ndarray
+    current_loop: np.ndarray
 
 
 def surface_row(surface: Surface) -> np.ndarray:
@@ -131,12 +134,13 @@ def _per_row(values: Sequence[np.ndarray], sizes: Sequence[int]) -> np.ndarray:
 def law_params(*, tasks: Sequence, surfaces: Sequence[Surface], force_N: np.ndarray, friction_K: np.ndarray,
                stick_speed_m_per_s: np.ndarray, voltage_gain_V_per_Nm: np.ndarray, n_sites: int,
                joint_friction_Nm: np.ndarray | None = None, contact_tangents: Sequence[np.ndarray] = (),
-               friction_mu: np.ndarray | None = None) -> LawParams:
+               friction_mu: np.ndarray | None = None, current_loop: np.ndarray | None = None) -> LawParams:
     """The :class:`LawParams` of a task list (the first the hand's point task; a posture task,
     if any, last) and the p braces under force control; ``joint_friction_Nm`` (n, nv) [N m] the
     joints' dry friction the law compensates (None: none); ``contact_tangents`` per brace the
     tangent directions (k_i, 3) of the contact law (empty: the normal law) and ``friction_mu``
-    (n, p) [-] the surfaces' mu, which bounds their force.
+    (n, p) [-] the surfaces' mu, which bounds their force; ``current_loop`` (3, n, nv) the contact
+    law's current loop (None: v = K_v tau).
 
     Raises:
         CaseError: A task the compiled law does not know, or a posture task that is not last.
@@ -183,6 +187,7 @@ def law_params(*, tasks: Sequence, surfaces: Sequence[Surface], force_N: np.ndar
         bias_gain=_c(np.zeros(n) if hand.bias_gain is None else hand.bias_gain),
         joint_friction=_c(friction), dry=bool(np.any(friction > 0.0)), friction_speed=FRICTION_SPEED_RAD_PER_S,
         **_contact_params(tasks, contact_tangents, force_N, friction_mu),
+        current_loop=_c(np.zeros((3, n, 0)) if current_loop is None else current_loop),
     )
 
 
