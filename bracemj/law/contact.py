@@ -23,8 +23,9 @@ motor constants (R, L, k K) tracks I_d = tau / (k K) with the time constant T_c 
     v = R I_d + k K \dot q + K_c (I_d - I),\qquad K_c = \max(0, L / T_c - R),
 
 so that L dI/dt = (R + K_c)(I_d - I): the current follows I_d with T_c = L / (R + K_c), and at
-I = I_d the voltage is the steady one, k K I = tau. T_c is :data:`CURRENT_LOOP_PERIODS` control
-periods (times 1 + the command's delay in periods, :func:`current_loop_gains`).
+I = I_d the voltage is the steady one, k K I = tau. T_c is :data:`CURRENT_LOOP_TIME_S`, or
+:data:`CURRENT_LOOP_PERIODS` control periods where those are longer (:func:`current_loop_gains`),
+so halving the physics step keeps the same law.
 """
 
 from __future__ import annotations
@@ -42,10 +43,13 @@ from bracemj.errors import CaseError
 from bracemj.law.kernels import _JIT
 from bracemj.law.params import RANK_RTOL
 
-#: T_c of the contact law's current loop in control periods T [-]. The loop's current error
-#: decays by 1 - T/T_c per period (the winding integrated exactly with v held, v read at the
-#: period's start): 5 gives 0.8, monotone and far from the period's stability limit T_c = T/2,
-#: while T_c = 5 ms at T = 1 ms is 33 times shorter than the paper motor's L/R.
+#: T_c of the contact law's current loop [s]: 33 times shorter than the paper motor's L/R
+#: (0.167 s), so the torque lags the law's by T_c d(tau)/dt instead (0.02 N of f_n on the
+#: paper's arm against 0.6 N), and 4 times the contact's time constant (0.02 s) shorter.
+CURRENT_LOOP_TIME_S = 0.005
+#: The shortest T_c in control periods T (times 1 + the command's delay) [-]: the loop's current
+#: error decays by 1 - T/T_c per period (the winding integrated exactly with v held, v read at
+#: the period's start), 0.8 at 5, monotone and far from the stability limit T_c = T/2.
 CURRENT_LOOP_PERIODS = 5.0
 
 
@@ -100,10 +104,11 @@ def current_loop_gains(*, resistance_ohm: np.ndarray, inductance_H: np.ndarray, 
     r"""The contact law's current loop (:func:`current_loop_voltage`) for one run's motors.
 
     .. math::
-        T_c = N T (1 + d),\qquad K_c = \max(0, L / T_c - R)
+        T_c = \max(T_0, N T (1 + d)),\qquad K_c = \max(0, L / T_c - R)
 
-    with N = :data:`CURRENT_LOOP_PERIODS`, T the control period and d the command's delay in
-    periods (a delayed loop needs the longer T_c to stay monotone).
+    with T_0 = :data:`CURRENT_LOOP_TIME_S`, N = :data:`CURRENT_LOOP_PERIODS`, T the control
+    period and d the command's delay in periods (a delayed loop needs the longer T_c to stay
+    monotone).
 
     Args:
         resistance_ohm: R per motor, (nv,) [Ohm].
@@ -115,7 +120,7 @@ def current_loop_gains(*, resistance_ohm: np.ndarray, inductance_H: np.ndarray, 
     Returns:
         (3, nv): (R + K_c) / (k K) [V/(N m)], k K [V s/rad], K_c [Ohm].
     """
-    tc = CURRENT_LOOP_PERIODS * period_s * (1 + delay_periods)
+    tc = max(CURRENT_LOOP_TIME_S, CURRENT_LOOP_PERIODS * period_s * (1 + delay_periods))
     loop = np.maximum(0.0, np.asarray(inductance_H, dtype=float) / tc - resistance_ohm)
     return np.stack([(resistance_ohm + loop) / torque_per_A, np.asarray(torque_per_A, dtype=float), loop])
 

@@ -16,7 +16,11 @@ Arm: shaft work (``qfrc_actuator``) = change of kinetic + potential energy (MuJo
 friction) - work of the contact forces - work of the joint-side constraint rows (dry joint
 friction, limits, equalities: ``qfrc_joint_side``; the two make ``qfrc_constraint``). Powers
 are taken at the step's mean velocity (v_k + v_{k+1}) / 2. MuJoCo's semi-implicit step is first order, so the
-balance closes to O(h): the gap halves with h, which the report shows by running at h / 2.
+balance closes to O(h): the gap halves with h, which the report shows by running at h / 2. It
+does so at every instant, G_{h/2}(t) = G_h(t) / 2 + O(h^2) for the gap G accumulated up to t, so
+the order is read off the whole history (:func:`order_ratio`), not off the run's last instant,
+where a signed gap that crosses zero (the UR5's quick run: 2.2 mJ at 1.5 s, -1.2 uJ at its end)
+leaves only the O(h^2) rest.
 
 The run is the case as given (its own friction and controller), braced or free, over the
 report's run length.
@@ -39,7 +43,8 @@ CLOSURE_TOL = 5e-3
 #: below 1e-9 of the input.
 MOTOR_TOL = 1e-9
 
-#: First-order integrator: halving h must halve the arm's gap; the ratio must be 0.5 within this.
+#: First-order integrator: halving h must halve the arm's gap history; the ratio (:func:`order_ratio`)
+#: must be 0.5 within this.
 ORDER_TOL = 0.1
 
 
@@ -68,25 +73,45 @@ def motor_terms(tr: Trace) -> dict[str, np.ndarray]:
     return {"input": e_in, "copper": copper, "magnetic": magnetic, "shaft": e * charge}
 
 
-def arm_terms(tr: Trace) -> dict[str, float]:
-    """Arm energies over the run [J] (steps 0 .. n-2, so that x_{k+1} is recorded)."""
+def arm_step_terms(tr: Trace) -> dict[str, np.ndarray]:
+    """Arm energies of each step k = 0 .. n-2 (so that x_{k+1} is recorded), (n - 1,) [J]."""
     h = tr.case.timestep_s
     vbar = 0.5 * (tr.qvel_before + tr.qvel_after)[:-1]
     damping = compat.joint_damping(tr.arm.model)
     pe, ke = tr.energy_J[:, 0], tr.energy_J[:, 1]
     return {
-        "shaft": float(h * np.sum(tr.qfrc_actuator[:-1] * vbar)),
-        "kinetic": float(ke[-1] - ke[0]),
-        "potential": float(pe[-1] - pe[0]),
-        "viscous": float(h * np.sum(damping * vbar * vbar)),
-        "contact": float(h * np.sum((tr.qfrc_constraint - tr.qfrc_joint_side)[:-1] * vbar)),
-        "joint_side": float(h * np.sum(tr.qfrc_joint_side[:-1] * vbar)),
+        "shaft": h * np.sum(tr.qfrc_actuator[:-1] * vbar, axis=1),
+        "kinetic": np.diff(ke),
+        "potential": np.diff(pe),
+        "viscous": h * np.sum(damping * vbar * vbar, axis=1),
+        "contact": h * np.sum((tr.qfrc_constraint - tr.qfrc_joint_side)[:-1] * vbar, axis=1),
+        "joint_side": h * np.sum(tr.qfrc_joint_side[:-1] * vbar, axis=1),
     }
 
 
-def _arm_gap(terms: dict[str, float]) -> float:
+def arm_terms(tr: Trace) -> dict[str, float]:
+    """Arm energies over the run [J] (:func:`arm_step_terms` summed)."""
+    return {name: float(np.sum(e)) for name, e in arm_step_terms(tr).items()}
+
+
+def _arm_gap(terms):
+    """Shaft work minus where it went [J], of the run (floats) or of each step (arrays)."""
     return terms["shaft"] - (terms["kinetic"] + terms["potential"] + terms["viscous"] - terms["contact"]
                              - terms["joint_side"])
+
+
+def order_ratio(tr: Trace, tr_half: Trace) -> float:
+    r"""How the arm's gap history scales as h halves: the least-squares ratio over the instants
+    t_k = k h both runs share,
+
+    .. math::
+        \rho = \frac{\sum_k G_{h/2}(t_k)\,G_h(t_k)}{\sum_k G_h(t_k)^2},
+
+    with G the gap accumulated up to t_k; 1/2 for a first-order step (``tr_half`` the run at h / 2).
+    """
+    gap = np.cumsum(_arm_gap(arm_step_terms(tr)))
+    gap_half = np.cumsum(_arm_gap(arm_step_terms(tr_half)))[1::2][:gap.size]
+    return float(gap_half @ gap[:gap_half.size] / (gap[:gap_half.size] @ gap[:gap_half.size]))
 
 
 def energy_case(case: Case, *, quick: bool) -> Case:
@@ -124,8 +149,9 @@ def run(case: Case, *, quick: bool, traces: dict[str, Trace]) -> Section:
               abs(gap) / abs(at["shaft"]), "-", tolerance=CLOSURE_TOL),
         Check("energy.arm.gap_J", "arm balance gap at h", gap, "J"),
         Check("energy.arm.gap_half_step_J", "arm balance gap at h / 2", gap_half, "J"),
-        Check("energy.arm.order_error", "|gap(h/2) / gap(h) - 1/2|: the gap is the first-order integrator's",
-              abs(gap_half / gap - 0.5), "-", tolerance=ORDER_TOL),
+        Check("energy.arm.order_error", "|rho - 1/2|, rho the least-squares ratio of the gap accumulated up to "
+              "each instant at h / 2 to that at h: the gap is the first-order integrator's",
+              abs(order_ratio(tr, tr_half) - 0.5), "-", tolerance=ORDER_TOL),
         Check("energy.shaft.electrical_vs_mechanical_fraction", "|motor shaft work (e I) - arm shaft work "
               "(qfrc_actuator . qdot)| / arm shaft work: the same power sampled at different instants of a step",
               abs(shaft_e - at["shaft"]) / abs(at["shaft"]), "-", tolerance=CLOSURE_TOL),
