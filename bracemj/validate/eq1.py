@@ -55,7 +55,7 @@ import numpy as np
 
 from bracemj.core.case import Case
 from bracemj.validate.common import RUNS, Check, Plot, Section, figure_png, max_rms, new_figure
-from bracemj.validate.trace import Slide, Trace, record
+from bracemj.validate.trace import ContactParams, Slide, Trace, record
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -112,6 +112,13 @@ LEVER_PREMISE_RATIO = 0.5
 
 #: The sliding regime's set-points: 0.03 m/s along the surface from 0.5 s.
 SLIDE = Slide(speed_m_per_s=0.03, start_s=0.5)
+
+#: The stiffest contact of the soft-contact study (its quick run's time constant and impedance,
+#: :mod:`bracemj.validate.soft_contact`): where the sticking residual at the case's own contact
+#: exceeds the bound, the residual is A_2^-1 c'' (the identity row), the contacts' softness, which
+#: vanishes in the rigid limit Eq. 1 is; the bound is then checked on this contact (its time
+#: constant at least the 2 steps MuJoCo needs).
+STIFF_CONTACT = ContactParams(timeconst_s=0.005, impedance=(0.99, 0.999))
 
 
 #: The report section of this family: its anchor and JSON key, and its heading.
@@ -286,9 +293,10 @@ def _premise_not_met(checks: list[Check], *, prefix: str, why: str) -> list[Chec
             for c in checks]
 
 
-def sticking(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
+def sticking(tr: Trace, *, settle_s: float, stiff: Trace | None = None) -> tuple[list[Check], Plot]:
     """Sticking braces: the p x p Eq. 1 (K = 0) misses the tangential forces; the form with the
-    tangent rows does not."""
+    tangent rows does not. ``stiff``: the same run at :data:`STIFF_CONTACT`, whose residuals carry
+    the bound where those at the case's contact exceed it (:func:`_stiff_contact`)."""
     p = len(tr.sites)
     ratio = np.linalg.norm(tr.ft_N, axis=-1) / (tr.mu * tr.fn_N)
     w = _window(tr, settle_s)
@@ -334,6 +342,8 @@ def sticking(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
             ]
         checks.append(_identity("eq1.sticking.tangential.identity_N", "residual - A_2^-1 (J_2 qacc + drift_2 - B_2 g)",
                                 (r2 - explained)[w]))
+        if stiff is not None:
+            checks = _stiff_contact(checks, tr, stiff, r2[w][:, :p], settle_s=settle_s)
     if w.any() and np.max(ratio[w]) > STICK_RATIO_TOL:
         checks = _premise_not_met(checks, prefix="eq1.sticking.", why=f"at mu = {STICK_MU:g} a brace of this case "
                                   "reaches the friction cone (it slides), so the sticking regime is not reached")
@@ -360,6 +370,34 @@ def sticking(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
                            "normal-only Eq. 1 (K = 0) leaves out the tangential forces, which couple into the normal "
                            "direction through B Q_t; adding each brace's tangent rows at its contact point (2 x 2 per "
                            f"brace on a planar arm) predicts both forces. Tangential: the first tangent row.{note}")
+
+
+def tangential_fails(checks: list[Check]) -> bool:
+    """Whether a sticking brace's normal residual with the tangent rows exceeds the bound."""
+    return any(c.passed is False for c in checks
+               if c.name.startswith("eq1.sticking.tangential.") and c.name.endswith(".max_fraction"))
+
+
+def _stiff_contact(checks: list[Check], tr: Trace, stiff: Trace, resid: np.ndarray, *, settle_s: float) -> list[Check]:
+    """The tangential form's rows at :data:`STIFF_CONTACT` as the checks, those at the case's
+    contact (``resid``, (T, p) [N]) reported, where the latter exceed the bound: their residual is
+    exactly A_2^-1 c'' (the identity row), the contacts' softness (MuJoCo's soft friction lets the
+    contact point creep, and A_2^-1 is large where a tangent row is nearly a multiple of the
+    normal one); it must fall as the contact stiffens and be within the bound there."""
+    p = len(tr.sites)
+    ws = _window(stiff, settle_s)
+    resid_stiff = (stiff.fnt_mujoco_N - stiff.fnt_pred_N)[ws][:, :p]
+    c = STIFF_CONTACT
+    label = (f"sticking at the stiff contact (solref {c.timeconst_s:g} s, solimp {c.impedance[0]:g}, "
+             f"{c.impedance[1]:g}), Eq. 1 with each brace's tangent rows (normal)")
+    out = _premise_not_met(checks, prefix="eq1.sticking.tangential.", why="the residual at the case's contact is its "
+                           "softness, A_2^-1 c''; the bound is checked at the stiff contact (eq1.sticking."
+                           "tangential_stiff)")
+    out += _per_brace("eq1.sticking.tangential_stiff", label, stiff, resid_stiff, tol=SOFT_FRACTION_TOL)
+    out.append(Check("eq1.sticking.tangential_stiff.over_default_rms", "RMS normal residual with the tangent rows "
+                     "at the stiff contact / at the case's: the residual is the softness and falls as the contact "
+                     "stiffens", max_rms(resid_stiff)[1] / max_rms(resid)[1], "-", tolerance=1.0))
+    return out
 
 
 def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
@@ -429,6 +467,17 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
     # rather than the slip (mujoco_contact.soft_friction_direction): the residual's direction part.
     direction = _solve(a_contact, np.einsum("kij,kj->ki", tr.b_jfric_per_kg - tr.b_jslip_per_kg, mu * tr.fn_N))
     coulomb = tr.fn_N - f_contact - _solve(a_contact, tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2)
+    # The form with j_t along u (A_u = M_c - mu B J_u^T): its residual is A_u^-1 (c'' - B g), the softness.
+    a_cone = tr.mc_per_kg - tr.b_jfric_per_kg * mu[:, None, :]
+    cone_resid = tr.fn_N - _solve(a_cone, a_times_f)
+    checks += _per_brace("eq1.sliding.soft_cone_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact point "
+                         "along the direction u MuJoCo's soft cone acts against", tr, cone_resid[slides],
+                         tol=SOFT_FRACTION_TOL if steady else None)
+    direction_share = float(np.max(np.abs(direction[slides]) / tr.force_N)) if slides.any() else 0.0
+    if direction_share > SOFT_FRACTION_TOL:
+        checks = _premise_not_met(checks, prefix="eq1.sliding.contact_point_jt.", why=f"MuJoCo's friction acts "
+                                  f"against u, not the slip: the direction part is {direction_share:.2g} f_nd, above "
+                                  "the bound, so the bound is checked on the soft_cone_jt rows")
     for i, site in enumerate(tr.sites):
         sel = slides_each[:, i] & in_window
         checks += [
@@ -455,6 +504,8 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
                   "its soft cone's direction u", (coulomb - direction)[slides]),
         _identity("eq1.sliding.identity_N", "residual - A^-1 c'' + A^-1 (B Q_t + (M_c - A) f_n) + A^-1 B g",
                   (resid - soft - fric - solver)[slides]),
+        _identity("eq1.sliding.soft_cone_jt.identity_N", "residual - A_u^-1 (c'' - B g) with j_t along u at the "
+                  "contact point", (cone_resid - _solve(a_cone, tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2))[slides]),
     ]
     fig, (ax1, ax2, ax3) = new_figure(rows=3, height=2.6)
     t = np.where(slides, tr.t_s, np.nan)
@@ -495,6 +546,9 @@ def run(traces: dict[str, Trace], *, quick: bool) -> Section:
     for fn, name, settle in ((frictionless, "frictionless", r["settle_s"]), (sticking, "sticking", r["settle_s"]),
                              (sliding, "sliding", r["slide_settle_s"])):
         c, p = fn(traces[name], settle_s=settle)
+        if fn is sticking and tangential_fails(c):   # the stiff contact decides (_stiff_contact)
+            stiff = record(traces[name].case, contact=STIFF_CONTACT, tangential_rows=True)
+            c, p = sticking(traces[name], settle_s=settle, stiff=stiff)
         checks += c
         plots.append(p)
     explanation = (

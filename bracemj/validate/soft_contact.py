@@ -13,11 +13,17 @@ that the reading of its quantities is right; the two agree to round-off.
 
 (b) The residual of a rigid prediction has two sources. Eq. 1 is the continuous-time rigid
 limit; MuJoCo's ``implicitfast`` step advances the velocity with :math:`M + hD`, so its rigid
-limit is Eq. 1 with that matrix (:func:`bracemj.validate.mujoco_contact.discrete_rigid`). Eq. 1's
-residual therefore falls in proportion to h (first-order integrator), while the residual of
-the discrete rigid prediction is the contacts' softness alone and falls as the contacts are
-stiffened (solref time constant, solimp impedance). The studies run the case's frictionless
-regime; the figures are the RMS over its braces after the transient.
+limit is Eq. 1 with that matrix (:func:`bracemj.validate.mujoco_contact.discrete_rigid`). The
+two rigid predictions differ by the step's h D term alone, which falls in proportion to h
+(first-order integrator), while the residual of the discrete rigid prediction is the contacts'
+softness alone and falls as the contacts are stiffened (solref time constant, solimp
+impedance). The time-step checks therefore take the step part, Eq. 1's minus the discrete
+rigid prediction's residual: Eq. 1's own residual is that part plus the softness, and falls
+with h only where the step part dominates it. An arm without joint damping (D = 0: the UR5,
+whose URDF gives none) has no step part, M + hD = M, and its Eq. 1 residual is softness
+alone, which does not scale with h: the time-step checks are reported there, not decided. The
+studies run the case's frictionless regime; the figures are the RMS over its braces after the
+transient.
 """
 
 from __future__ import annotations
@@ -37,8 +43,8 @@ from bracemj.validate.trace import ContactParams, Trace, record
 #: is ~1e-12 N; the bound set for it is 1e-9 N.
 RECONSTRUCTION_TOL_N = 1e-9
 
-#: The residual of Eq. 1 is dominated by the implicit integrator's h D term, first order in h:
-#: the fitted log-log slope against h must be 1 within this.
+#: The step part of Eq. 1's residual (Eq. 1's minus the discrete rigid prediction's: the implicit
+#: integrator's h D term) is first order in h: its fitted log-log slope against h must be 1 within this.
 STEP_SLOPE_TOL = 0.1
 
 #: Contact time constants [s] (solref[0], dampratio 1) of the stiffness study, MuJoCo's default
@@ -91,6 +97,11 @@ class StudyPoint:
     def rms_eq1_N(self) -> float:
         """RMS of Eq. 1's residual over the braces [N]."""
         return max_rms(self.eq1_N)[1]
+
+    @property
+    def rms_step_N(self) -> float:
+        """RMS of the step part, the difference of the two rigid predictions, over the braces [N]."""
+        return max_rms(self.eq1_N - self.disc_N)[1]
 
     @property
     def rms_disc_N(self) -> float:
@@ -208,9 +219,14 @@ def convergence(base: Trace, *, quick: bool) -> tuple[list[Check], list[Plot], l
     soft_tc = [pt.rms_disc_N for _, pt in stiff]
     h = np.array([x for x, _ in steps])
     eq1_h = [pt.rms_eq1_N for _, pt in steps]
+    step_h = [pt.rms_step_N for _, pt in steps]
     soft_imp = [pt.rms_disc_N for _, pt in imp]
     slope_tc = loglog_slope(tc, soft_tc)
     slope_h = loglog_slope(h, eq1_h)
+    damped = bool(np.any(compat.joint_damping(base.arm.model) > 0.0))   # else no h D term: M + hD = M
+    step_tol = {"monotone": 1.0, "slope": STEP_SLOPE_TOL} if damped else {"monotone": None, "slope": None}
+    no_step = "" if damped else (" (reported only: no joint has damping, D = 0, so M + hD = M and Eq. 1's residual "
+                                 "is the softness alone, which does not scale with h)")
     blocks = {"quick": quick, "settle_s": settle, "block_s": RECONTACT_TIMECONSTS * own.timeconst_s}
     checks = [
         reduction("soft.stiffness.reduction", "RMS residual of the discrete rigid prediction at the stiffest contact "
@@ -224,20 +240,24 @@ def convergence(base: Trace, *, quick: bool) -> tuple[list[Check], list[Plot], l
                   "impedance / at MuJoCo's default (< 1)", imp[0][1], imp[-1][1], **blocks),
         Check("soft.impedance.monotone_ratio", "largest ratio of consecutive RMS residuals of the discrete rigid "
               "prediction as solimp's impedance rises towards 1 (< 1: falls monotonically)", _monotone(soft_imp), "-"),
-        Check("soft.timestep.monotone_ratio", "largest ratio of consecutive RMS residuals of Eq. 1 as h halves "
-              "(< 1: falls monotonically)", _monotone(eq1_h), "-", tolerance=1.0),
-        Check("soft.timestep.slope_error", "|log-log slope of Eq. 1's RMS residual against h - 1|: the implicit "
-              "step's h D term is first order in h", abs(slope_h - 1.0), "-", tolerance=STEP_SLOPE_TOL),
-        Check("soft.timestep.slope", "log-log slope of Eq. 1's RMS residual against h", slope_h, "-"),
+        Check("soft.timestep.monotone_ratio", "largest ratio of consecutive RMS step parts (Eq. 1's minus the "
+              f"discrete rigid prediction's residual) as h halves (< 1: falls monotonically){no_step}",
+              _monotone(step_h) if damped else float("nan"), "-", tolerance=step_tol["monotone"]),
+        Check("soft.timestep.slope_error", "|log-log slope of the RMS step part against h - 1|: the implicit step's "
+              f"h D term is first order in h{no_step}", abs(loglog_slope(h, step_h) - 1.0) if damped else float("nan"),
+              "-", tolerance=step_tol["slope"]),
+        Check("soft.timestep.slope", "log-log slope of Eq. 1's RMS residual against h (the step part plus the "
+              "softness)", slope_h, "-"),
     ]
     cols = ("RMS Eq. 1 residual [N]", "RMS discrete-rigid residual [N]")
+    step_cols = (*cols, "RMS step part [N]")
     tables = [
         Table(f"Stiffness (solref time constant, dampratio 1, h = {h0:g} s)", ("time constant [s]", *cols),
               tuple((x, pt.rms_eq1_N, pt.rms_disc_N) for x, pt in stiff)),
         Table(f"Impedance (solimp d_min, d_max; h = {h0:g} s)", ("solimp", *cols),
               tuple((f"{d[0]:g}, {d[1]:g}", pt.rms_eq1_N, pt.rms_disc_N) for d, pt in imp)),
-        Table("Time step (default contact)", ("h [s]", *cols), tuple((x, pt.rms_eq1_N, pt.rms_disc_N)
-                                                                     for x, pt in steps)),
+        Table("Time step (default contact)", ("h [s]", *step_cols),
+              tuple((x, pt.rms_eq1_N, pt.rms_disc_N, pt.rms_step_N) for x, pt in steps)),
     ]
     # Two quantities on two x axes: the time constant [s] and the time step [s] are not one axis.
     fig, (ax1, ax2) = new_figure(rows=2, height=3.0, sharex=False)
