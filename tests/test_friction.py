@@ -15,6 +15,8 @@ from bracemj.core.case import load_case
 from bracemj.core.model import build_model
 from bracemj.engine.loop import ClosedLoop
 from bracemj.engine.simulate import Eq1Residuals, simulate
+from bracemj.errors import CaseError
+from bracemj.law.contact import CURRENT_LOOP_TIME_S, current_loop_gains, current_loop_voltage
 from bracemj.law.params import FRICTION_SPEED_RAD_PER_S
 
 FRICTION_ARM = Path(__file__).parent / "data" / "friction_arm.toml"
@@ -112,6 +114,8 @@ def test_frictionless_arm_has_no_band():
 
 #: The paper's request (issue 16): the mean normal force after 3 s within 0.1 N of f_nd.
 CONTACT_MEAN_ABS_N = 0.1
+#: ... and every normal force after 3 s within 0.3 N of it.
+CONTACT_BAND_N = 0.3
 
 
 @pytest.fixture(scope="module")
@@ -168,11 +172,75 @@ def test_contact_law_reduced_eq1_gives_f_nd_from_the_commanded_torque(contact_lo
 
 
 def test_paper_case_with_the_contact_law_holds_its_force():
-    """mu 0.5: the mean normal force after 3 s within 0.1 N of 30 N, contact kept, Eq. 1 (all rows of
-    a stuck contact, from the applied torque) within 1e-3 of f_nd."""
+    """mu 0.5: the mean normal force after 3 s within 0.1 N of 30 N and every one within 0.3 N,
+    contact kept, Eq. 1 (all rows of a stuck contact, from the applied torque) within 1e-3 of f_nd."""
     case = load_case("paper").replace(duration_s=13.0).replace_brace(0, force_law="contact", friction=0.5)
     s = simulate(case, record_every=1000).summary
     (b,) = s.braces
     assert s.status == "ok" and b.contact_lost_s == 0.0
     assert abs(b.normal_force_mean_after_3s_N - b.force_N) <= CONTACT_MEAN_ABS_N
+    assert b.force_N - CONTACT_BAND_N <= b.normal_force_min_after_3s_N
+    assert b.normal_force_max_after_3s_N <= b.force_N + CONTACT_BAND_N
     assert b.eq1_residual_max_N <= EQ1_RTOL * b.force_N
+
+
+# --- the contact law's current loop -----------------------------------------------------------
+
+
+def test_current_loop_gains_set_the_time_constant():
+    """(R + K_c) = L / T_c with T_c = max(5 ms, 5 T (1 + d)); K_c = 0 where L / T_c < R."""
+    r, ell, kk = np.array([0.6, 0.6]), np.array([0.1, 0.001]), np.array([0.6, 66.6])
+    for period, delay, tc in ((1e-3, 0, 0.005), (2e-3, 1, 0.02)):
+        loop = current_loop_gains(resistance_ohm=r, inductance_H=ell, torque_per_A=kk, period_s=period,
+                                  delay_periods=delay)
+        np.testing.assert_allclose(loop[2], [ell[0] / tc - r[0], 0.0], rtol=1e-15, atol=0)
+        np.testing.assert_allclose(loop[0], (r + loop[2]) / kk, rtol=1e-15)
+        np.testing.assert_array_equal(loop[1], kk)
+
+
+def test_current_loop_voltage_is_the_winding_law():
+    """v - R I - k K qdot = (R + K_c)(tau / (k K) - I): the winding's L dI/dt drives I toward I_d."""
+    rng = np.random.default_rng(16)
+    n, nv = 3, 4
+    r, ell, kk = rng.uniform(0.3, 1.0, nv), rng.uniform(0.05, 0.2, nv), rng.uniform(0.2, 30.0, nv)
+    loop = np.repeat(current_loop_gains(resistance_ohm=r, inductance_H=ell, torque_per_A=kk, period_s=1e-3,
+                                        delay_periods=0)[:, None], n, axis=1)
+    qvel, current, tau = (rng.normal(size=(n, nv)) for _ in range(3))
+    volt = np.empty((n, nv))
+    current_loop_voltage(loop, qvel, current, tau, volt)
+    want = (r + loop[2]) * (tau / kk - current)
+    scale = np.abs(volt).max() + np.abs(r * current).max() + np.abs(kk * qvel).max()
+    np.testing.assert_allclose(volt - r * current - kk * qvel, want, rtol=0, atol=16 * EPS * scale)
+
+
+def test_current_error_decays_by_the_closed_form_in_mujoco(contact_loop):
+    """One step of MuJoCo with the law's voltage (held, the winding integrated exactly):
+    I_d - I_{k+1} = rho (I_d - I_k), rho = beta - (1 - beta) K_c / R, beta = exp(-h R / L)."""
+    loop = contact_loop
+    m, d = loop.arm.model, loop.data
+    _stepped(loop, 1500)
+    arm = loop.arm
+    before = d.act.copy()
+    cmd = loop.step()
+    desired = cmd.torque_Nm[0] / (arm.gear * arm.motorconst_Nm_per_A)
+    k_c = loop.controller.current_loop[2, 0]
+    beta = np.exp(-m.opt.timestep * arm.resistance_ohm / arm.inductance_H)
+    rho = beta - (1.0 - beta) * k_c / arm.resistance_ohm
+    np.testing.assert_allclose(desired - d.act, rho * (desired - before), rtol=0,
+                               atol=1e3 * EPS * np.abs(desired).max())
+    # rho = 1 - h / T_c up to the second-order term of 1 - beta, (h / T_c)(h R / (2 L)).
+    share, x = m.opt.timestep / CURRENT_LOOP_TIME_S, m.opt.timestep * arm.resistance_ohm / arm.inductance_H
+    assert np.all(np.abs(rho - (1.0 - share)) <= share * x)
+
+
+def test_both_law_paths_give_the_contact_law_voltage(contact_loop):
+    """The compiled step and the law on a state gathered in Python give one voltage; a state
+    without the motors' currents is refused."""
+    loop = contact_loop
+    _stepped(loop, 500)
+    state = loop.last_state
+    compiled = loop.command.voltage_V[0].copy()
+    python = loop.controller(state, loop._solve).voltage_V[0]
+    np.testing.assert_allclose(python, compiled, rtol=0, atol=1e3 * EPS * np.abs(compiled).max())
+    with pytest.raises(CaseError, match="currents"):
+        loop.controller(state._replace(current_A=None), loop._solve)

@@ -164,7 +164,7 @@ _BOUND = ("qpos", "qvel", "qLD", "qLDiagInv", "qfrc_bias", "qfrc_passive", "cdof
 #: What the controller's state is built from besides qvel: bound fields and, taken per layout
 #: (a hand load's body may shift body ids), "site_pos" (``site_xpos`` of the engine's sites),
 #: "tree_com" (``subtree_com`` of their trees' roots) and "bias" (``qfrc_bias - qfrc_passive``).
-_STATE_FIELDS = ("qpos", "qLD", "qLDiagInv", "cdof", "cdof_dot", "bias", "site_pos", "tree_com")
+_STATE_FIELDS = ("qpos", "qLD", "qLDiagInv", "cdof", "cdof_dot", "bias", "site_pos", "tree_com", "act")
 
 
 class BatchEngine:
@@ -240,7 +240,7 @@ class BatchEngine:
             ctl = self._controller if len(self._groups) == 1 else make_controller(
                 [self.cases[i] for i in g.sims], [self.arms[i] for i in g.sims])
             layout = state_layout(self.arms[g.sims[0]].model, g.sites)
-            gathered = gathered_buffers(n=len(g.sims), nq=nq, nv=self.nv, sites=ns)
+            gathered = gathered_buffers(n=len(g.sims), nq=nq, nv=self.nv, na=g.fields["act"].shape[1], sites=ns)
             law_out = law_outputs(n=len(g.sims), nv=self.nv, p=self.p)
             args = (layout, batch_arrays(g.fields), ctl.params, gathered, law_out)
             out.append((g, bind(kernels_step.control_step, 0.0, *args), args, gathered, law_out))
@@ -328,7 +328,7 @@ class BatchEngine:
                                         site_pos=f["site_pos"], qvel=f["qvel"])
         self._qld = f["qLD"], f["qLDiagInv"]
         return State(time_s=time_s, qpos=f["qpos"], qvel=f["qvel"], bias=f["bias"], site_pos_m=f["site_pos"],
-                     site_jac=jac, brace_jdot_qvel=jdot_qvel[:, 1:])
+                     site_jac=jac, brace_jdot_qvel=jdot_qvel[:, 1:], current_A=f["act"])
 
     def _solve_rows(self, rows: np.ndarray) -> np.ndarray:
         """M^-1 applied to rows (m, k, nv) of the live runs."""

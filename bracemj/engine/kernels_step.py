@@ -48,9 +48,11 @@ def control_step(time_s, layout, data, params, gathered, out):  # pragma: no cov
         for j in range(nv):
             g.qvel[r, j] = d.qvel[r, j]
             g.bias[r, j] = d.qfrc_bias[r, j] - d.qfrc_passive[r, j]
+        for j in range(d.act.shape[1]):
+            g.current[r, j] = d.act[r, j]
     kernels.site_jacobians(lay.chain, d.cdof, d.cdof_dot, tree_com, g.site_pos, g.qvel, g.jac, g.jdot_qvel)
     state = LawState(g.qpos, g.qvel, g.bias, g.site_pos, g.jac, g.jdot_qvel, d.qld, d.qld_diag_inv, lay.rowadr,
-                     lay.rownnz, lay.colind, d.act)
+                     lay.rownnz, lay.colind, g.current)
     l, rdot, nrm, curvature, jc = task_torque(time_s, prm, state, o)
     p, lost = o.b.shape[1], 0
     if p:

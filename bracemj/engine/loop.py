@@ -116,7 +116,7 @@ class ClosedLoop:
         if self._last_state is None and self.command is not None:
             g = self._gathered
             self._last_state = State(self._time_s, g.qpos, g.qvel, g.bias, g.site_pos, g.jac, g.jdot_qvel[:, 1:],
-                                     self._data_arrays.act.copy())
+                                     g.current)
         return self._last_state
 
     def record_dtype(self) -> np.dtype:
@@ -150,7 +150,7 @@ class ClosedLoop:
                                       r["err"])
         ns = len(self._sites)
         self._gathered = GatheredState(r["q"], r["qvel"], np.zeros((1, m.nv)), r["sites"], np.zeros((1, ns, 3, m.nv)),
-                                       np.zeros((1, ns, 3)))
+                                       np.zeros((1, ns, 3)), np.zeros((1, m.na)))
         out = LawOut(r["torque"], r["voltage"], r["target"], r["err"], r["B"], r["a"], r["A"], r["rank"])
         self._fused = (self._layout, self._data_arrays, ctl.params, self._gathered, out)
         self._step_law = bind(kernels_step.control_step, float(self.data.time), *self._fused)

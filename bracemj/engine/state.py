@@ -68,6 +68,7 @@ class GatheredState(NamedTuple):
         qpos: (n, nq) [rad]; qvel: (n, nv) [rad/s] (copies: MjData's move on with the next step).
         bias: qfrc_bias - qfrc_passive, (n, nv) [N m].
         site_pos: (n, S, 3) [m]; jac: (n, S, 3, nv) [m/rad]; jdot_qvel: (n, S, 3) [m/s^2].
+        current: The motors' currents (MuJoCo's ``act``), (n, na) [A].
     """
 
     qpos: np.ndarray
@@ -76,6 +77,7 @@ class GatheredState(NamedTuple):
     site_pos: np.ndarray
     jac: np.ndarray
     jdot_qvel: np.ndarray
+    current: np.ndarray
 
 
 def state_layout(model: mujoco.MjModel, sites: Sequence[int]) -> StateLayout:
@@ -99,10 +101,11 @@ def batch_arrays(fields: dict[str, np.ndarray], index: slice = slice(None)) -> D
     return DataArrays(*(fields[name][index] for name in DATA_FIELDS))
 
 
-def gathered_buffers(*, n: int, nq: int, nv: int, sites: int) -> GatheredState:
-    """Zeroed :class:`GatheredState` buffers for n runs."""
+def gathered_buffers(*, n: int, nq: int, nv: int, na: int, sites: int) -> GatheredState:
+    """Zeroed :class:`GatheredState` buffers for n runs (na: the motors with a current state)."""
     z = np.zeros
-    return GatheredState(z((n, nq)), z((n, nv)), z((n, nv)), z((n, sites, 3)), z((n, sites, 3, nv)), z((n, sites, 3)))
+    return GatheredState(z((n, nq)), z((n, nv)), z((n, nv)), z((n, sites, 3)), z((n, sites, 3, nv)), z((n, sites, 3)),
+                         z((n, na)))
 
 
 def tree_roots(model: mujoco.MjModel, sites: Sequence[int]) -> np.ndarray:
