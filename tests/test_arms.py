@@ -137,3 +137,57 @@ def test_gears_follow_the_case_files_rule(name):
     torque_per_gear = case.motor(0).motorconst_Nm_per_A * STALL_CURRENT_A
     expected = np.maximum(SMALLEST_GEAR, np.ceil((g_max + friction) / torque_per_gear))
     np.testing.assert_array_equal([case.motor(i).gear for i in range(m.nv)], expected)
+
+
+# --- validate on the UR5 (issue 16: validate --quick passes) ----------------------------------
+
+
+@pytest.fixture(scope="module")
+def ur5_validation():
+    from bracemj.validate import suite
+
+    case = load_case("ur5")
+    sections, _ = suite.run_all(case, quick=True)
+    return case, {c.name: c for s in sections for c in s.checks}
+
+
+def test_ur5_validate_quick_passes(ur5_validation):
+    _, checks = ur5_validation
+    assert [n for n, c in checks.items() if c.passed is False] == []
+
+
+def test_ur5_sticking_bound_is_checked_at_the_stiff_contact(ur5_validation):
+    """The tangent rows' residual at MuJoCo's default contact is its softness A_2^-1 c'': reported
+    there, within the bound at the stiff contact, and falling as the contact stiffens."""
+    from bracemj.validate import eq1
+
+    _, checks = ur5_validation
+    site = "forearm_link@(0, 0, 0)"
+    default = checks[f"eq1.sticking.tangential.{site}.max_fraction"]
+    assert default.tolerance is None and default.value > eq1.SOFT_FRACTION_TOL
+    assert checks[f"eq1.sticking.tangential_stiff.{site}.max_fraction"].tolerance == eq1.SOFT_FRACTION_TOL
+    assert checks["eq1.sticking.tangential_stiff.over_default_rms"].passed
+    assert checks["eq1.sticking.tangential.identity_N"].passed
+
+
+def test_ur5_sliding_bound_is_on_the_soft_cone_form(ur5_validation):
+    """The slip turns: MuJoCo's friction acts against u, not the slip; the form along u leaves the
+    softness only (its identity) and carries the bound; the Coulomb form is reported."""
+    from bracemj.validate import eq1
+
+    case, checks = ur5_validation
+    site = "forearm_link@(0, 0, 0)"
+    assert checks[f"eq1.sliding.{site}.friction_slip_angle_max_rad"].value > 0.0
+    assert checks["eq1.sliding.contact_point_jt.direction_N"].value > eq1.SOFT_FRACTION_TOL * case.braces[0].force_N
+    assert checks[f"eq1.sliding.contact_point_jt.{site}.max_fraction"].tolerance is None
+    assert checks[f"eq1.sliding.soft_cone_jt.{site}.max_fraction"].tolerance == eq1.SOFT_FRACTION_TOL
+    assert checks["eq1.sliding.soft_cone_jt.identity_N"].passed
+
+
+def test_ur5_has_no_step_part_and_its_timestep_checks_are_reported(ur5_validation):
+    """No joint damping: M + hD = M, so the two rigid predictions coincide and the time-step
+    checks (first order in h of the h D term) have nothing to decide."""
+    _, checks = ur5_validation
+    for name in ("soft.timestep.monotone_ratio", "soft.timestep.slope_error"):
+        assert checks[name].tolerance is None
+

@@ -15,7 +15,17 @@ import mujoco
 import numpy as np
 import pytest
 
-from bracemj.core.case import Brace, Case, JointDynamics, Posture, Trajectory, load_case, paper_case, shipped_cases
+from bracemj.core.case import (
+    SETTLE_TIME_S,
+    Brace,
+    Case,
+    JointDynamics,
+    Posture,
+    Trajectory,
+    load_case,
+    paper_case,
+    shipped_cases,
+)
 from bracemj.core.compat import captured_warnings
 from bracemj.core.files import mjcf_dir
 from bracemj.core.model import build_model, load_spec, model_key
@@ -171,12 +181,13 @@ def test_friction_zero_is_frictionless_contact():
 
 @pytest.mark.parametrize("name", sorted(n for n in shipped_cases() if load_case(n).plant.is_identity))
 def test_braced_site_rests_on_its_surface(name):
-    """After 1 s braced, MuJoCo's contact distance between pad and surface equals C at the site
-    (the surface geom is offset by the pad radius), and the site sits below C = 0 by the soft
-    contact's static penetration r = R f / (k d) (MuJoCo's regularizer R, stiffness k and
-    impedance d of the contact row): near rest the residual normal acceleration a and speed v
-    add (|a| + b |v|)/(k d) ~ (1e-2 + 1e2 * 1e-5)/2.5e3 < 1e-5 m."""
-    case = load_case(name).replace(duration_s=1.0)
+    """After the settling time (3 s) braced, MuJoCo's contact distance between pad and surface
+    equals C at the site (the surface geom is offset by the pad radius), and the site sits below
+    C = 0 by the soft contact's static penetration r = R f / (k d) (MuJoCo's regularizer R,
+    stiffness k and impedance d of the contact row): near rest the residual normal acceleration a
+    and speed v add (|a| + b |v|)/(k d) ~ (1e-2 + 1e2 * 1e-5)/2.5e3 < 1e-5 m. (At 1 s the UR5 at
+    mu 0.5 is not near rest: its elbow's start-up transient runs from 0.5 to 2 s.)"""
+    case = load_case(name).replace(duration_s=SETTLE_TIME_S)
     arm = build_model(case)
     loop = ClosedLoop(arm, case)
     for _ in range(case.steps):
