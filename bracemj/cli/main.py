@@ -77,7 +77,8 @@ _CASE_OPTIONS: dict[str, tuple[str, dict, str]] = {
         "case"),
     "force_law": ("--force-law", dict(choices=sorted(FORCE_LAWS),
                                       help="every brace's force law: normal (Eq. 1 on the normal rows, the paper's) or "
-                                           "contact (the tangential force set too; planes only)"), "case"),
+                                           "contact (the tangential force set too, the torque through a current loop; "
+                                           "planes only)"), "case"),
     "reducer_side": ("--reducer-side", dict(choices=("rotor", "joint"),
                                             help="where the reducer friction d_m acts (see docs/parameters.md)"),
                      "case"),
