@@ -244,3 +244,21 @@ def test_both_law_paths_give_the_contact_law_voltage(contact_loop):
     np.testing.assert_allclose(python, compiled, rtol=0, atol=1e3 * EPS * np.abs(compiled).max())
     with pytest.raises(CaseError, match="currents"):
         loop.controller(state._replace(current_A=None), loop._solve)
+
+
+def test_batch_runs_the_contact_law_like_the_single_run():
+    """The batched engine's compiled step (contiguous layouts) and its law in Python (a layout at
+    both ends) read the currents too: every run's energy and force figures equal the single run's
+    to 1e-9 relative (the same arithmetic in another order: round-off over the run)."""
+    from bracemj.engine.batch import BatchEngine, ModelCache, run_batch
+
+    base = load_case("paper").replace(duration_s=4.0).replace_brace(0, force_law="contact")
+    loaded = base.replace(load_kg=0.6).replace_brace(0, target_m=(0.0, 0.6, 0.0))
+    for cases, fused in (([base, base.replace(load_kg=0.3)], True), ([loaded, base, loaded], False)):
+        assert (BatchEngine(cases, models=ModelCache())._fused is not None) == fused
+        for b, case in zip(run_batch(cases, nthread=1), cases, strict=True):
+            s = simulate(case, record_every=1000).summary
+            for got, want in ((b.energy_J, s.energy_J), (b.braces[0].normal_force_min_after_3s_N,
+                                                         s.braces[0].normal_force_min_after_3s_N),
+                              (b.braces[0].normal_force_max_after_3s_N, s.braces[0].normal_force_max_after_3s_N)):
+                assert got == pytest.approx(want, rel=1e-9, abs=0.0)
