@@ -467,17 +467,7 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
     # rather than the slip (mujoco_contact.soft_friction_direction): the residual's direction part.
     direction = _solve(a_contact, np.einsum("kij,kj->ki", tr.b_jfric_per_kg - tr.b_jslip_per_kg, mu * tr.fn_N))
     coulomb = tr.fn_N - f_contact - _solve(a_contact, tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2)
-    # The form with j_t along u (A_u = M_c - mu B J_u^T): its residual is A_u^-1 (c'' - B g), the softness.
-    a_cone = tr.mc_per_kg - tr.b_jfric_per_kg * mu[:, None, :]
-    cone_resid = tr.fn_N - _solve(a_cone, a_times_f)
-    checks += _per_brace("eq1.sliding.soft_cone_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact point "
-                         "along the direction u MuJoCo's soft cone acts against", tr, cone_resid[slides],
-                         tol=SOFT_FRACTION_TOL if steady else None)
-    direction_share = float(np.max(np.abs(direction[slides]) / tr.force_N)) if slides.any() else 0.0
-    if direction_share > SOFT_FRACTION_TOL:
-        checks = _premise_not_met(checks, prefix="eq1.sliding.contact_point_jt.", why=f"MuJoCo's friction acts "
-                                  f"against u, not the slip: the direction part is {direction_share:.2g} f_nd, above "
-                                  "the bound, so the bound is checked on the soft_cone_jt rows")
+    checks = _soft_cone(checks, tr, slides, a_times_f=a_times_f, direction=direction, steady=steady)
     for i, site in enumerate(tr.sites):
         sel = slides_each[:, i] & in_window
         checks += [
@@ -504,8 +494,6 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
                   "its soft cone's direction u", (coulomb - direction)[slides]),
         _identity("eq1.sliding.identity_N", "residual - A^-1 c'' + A^-1 (B Q_t + (M_c - A) f_n) + A^-1 B g",
                   (resid - soft - fric - solver)[slides]),
-        _identity("eq1.sliding.soft_cone_jt.identity_N", "residual - A_u^-1 (c'' - B g) with j_t along u at the "
-                  "contact point", (cone_resid - _solve(a_cone, tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2))[slides]),
     ]
     fig, (ax1, ax2, ax3) = new_figure(rows=3, height=2.6)
     t = np.where(slides, tr.t_s, np.nan)
@@ -523,6 +511,38 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
     return checks, _finish(fig, ax3, "Sliding braces", f"mu = K = {SLIDE_MU:g}; the set-points move along the "
                            f"surfaces at {SLIDE.speed_m_per_s:g} m/s from {SLIDE.start_s:g} s. Residuals on the steps "
                            "after the transient where every brace slides.")
+
+
+def _soft_cone(checks: list[Check], tr: Trace, slides: np.ndarray, *, a_times_f: np.ndarray, direction: np.ndarray,
+               steady: bool) -> list[Check]:
+    """The sliding form with j_t at the contact point along MuJoCo's soft-cone direction u,
+    A_u = M_c - mu B J_u^T: its residual is exactly A_u^-1 (c'' - B g), the softness (its identity
+    row), and it carries the bound; the Coulomb form's rows (along the slip s) keep theirs only
+    where the direction part A_c^-1 mu f_n B J_cp^T (u - s) (``direction``, (T, p) [N]) is within it.
+
+    Args:
+        checks: The sliding checks so far (the Coulomb form's among them).
+        tr: The sliding run.
+        slides: Its steady sliding steps, (T,).
+        a_times_f: a - B tau, (T, p) [m/s^2].
+        direction: The direction part, (T, p) [N].
+        steady: Whether there are steady sliding steps (else figures only).
+    """
+    mu = np.nan_to_num(tr.mu)
+    a_cone = tr.mc_per_kg - tr.b_jfric_per_kg * mu[:, None, :]
+    cone_resid = tr.fn_N - _solve(a_cone, a_times_f)
+    out = checks + _per_brace("eq1.sliding.soft_cone_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact "
+                              "point along the direction u MuJoCo's soft cone acts against", tr, cone_resid[slides],
+                              tol=SOFT_FRACTION_TOL if steady else None)
+    out.append(_identity("eq1.sliding.soft_cone_jt.identity_N", "residual - A_u^-1 (c'' - B g) with j_t along u at "
+                         "the contact point",
+                         (cone_resid - _solve(a_cone, tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2))[slides]))
+    share = float(np.max(np.abs(direction[slides]) / tr.force_N)) if slides.any() else 0.0
+    if share > SOFT_FRACTION_TOL:
+        out = _premise_not_met(out, prefix="eq1.sliding.contact_point_jt.", why=f"MuJoCo's friction acts against u, "
+                               f"not the slip: the direction part is {share:.2g} f_nd, above the bound, so the bound "
+                               "is checked on the soft_cone_jt rows")
+    return out
 
 
 def _time_since(event: np.ndarray, t_s: np.ndarray) -> np.ndarray:

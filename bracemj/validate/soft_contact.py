@@ -191,6 +191,24 @@ def reduction(name: str, description: str, default: StudyPoint, stiffer: StudyPo
         "without --quick (its 7 s window averages over the forcing)"))
 
 
+def _step_checks(base: Trace, steps: list[tuple[float, StudyPoint]]) -> list[Check]:
+    """The time-step checks on the step part (the difference of the two rigid predictions) of
+    the study's runs at each h [s]; reported only where no joint has damping (no h D term)."""
+    h = np.array([x for x, _ in steps])
+    step_h = [pt.rms_step_N for _, pt in steps]
+    damped = bool(np.any(compat.joint_damping(base.arm.model) > 0.0))   # else no h D term: M + hD = M
+    no_step = "" if damped else (" (reported only: no joint has damping, D = 0, so M + hD = M and Eq. 1's residual "
+                                 "is the softness alone, which does not scale with h)")
+    return [
+        Check("soft.timestep.monotone_ratio", "largest ratio of consecutive RMS step parts (Eq. 1's minus the "
+              f"discrete rigid prediction's residual) as h halves (< 1: falls monotonically){no_step}",
+              _monotone(step_h) if damped else float("nan"), "-", tolerance=1.0 if damped else None),
+        Check("soft.timestep.slope_error", "|log-log slope of the RMS step part against h - 1|: the implicit step's "
+              f"h D term is first order in h{no_step}", abs(loglog_slope(h, step_h) - 1.0) if damped else float("nan"),
+              "-", tolerance=STEP_SLOPE_TOL if damped else None),
+    ]
+
+
 def convergence(base: Trace, *, quick: bool) -> tuple[list[Check], list[Plot], list[Table]]:
     """(b): Eq. 1 and discrete-rigid residuals against stiffness, impedance and time step.
 
@@ -219,14 +237,9 @@ def convergence(base: Trace, *, quick: bool) -> tuple[list[Check], list[Plot], l
     soft_tc = [pt.rms_disc_N for _, pt in stiff]
     h = np.array([x for x, _ in steps])
     eq1_h = [pt.rms_eq1_N for _, pt in steps]
-    step_h = [pt.rms_step_N for _, pt in steps]
     soft_imp = [pt.rms_disc_N for _, pt in imp]
     slope_tc = loglog_slope(tc, soft_tc)
     slope_h = loglog_slope(h, eq1_h)
-    damped = bool(np.any(compat.joint_damping(base.arm.model) > 0.0))   # else no h D term: M + hD = M
-    step_tol = {"monotone": 1.0, "slope": STEP_SLOPE_TOL} if damped else {"monotone": None, "slope": None}
-    no_step = "" if damped else (" (reported only: no joint has damping, D = 0, so M + hD = M and Eq. 1's residual "
-                                 "is the softness alone, which does not scale with h)")
     blocks = {"quick": quick, "settle_s": settle, "block_s": RECONTACT_TIMECONSTS * own.timeconst_s}
     checks = [
         reduction("soft.stiffness.reduction", "RMS residual of the discrete rigid prediction at the stiffest contact "
@@ -240,12 +253,7 @@ def convergence(base: Trace, *, quick: bool) -> tuple[list[Check], list[Plot], l
                   "impedance / at MuJoCo's default (< 1)", imp[0][1], imp[-1][1], **blocks),
         Check("soft.impedance.monotone_ratio", "largest ratio of consecutive RMS residuals of the discrete rigid "
               "prediction as solimp's impedance rises towards 1 (< 1: falls monotonically)", _monotone(soft_imp), "-"),
-        Check("soft.timestep.monotone_ratio", "largest ratio of consecutive RMS step parts (Eq. 1's minus the "
-              f"discrete rigid prediction's residual) as h halves (< 1: falls monotonically){no_step}",
-              _monotone(step_h) if damped else float("nan"), "-", tolerance=step_tol["monotone"]),
-        Check("soft.timestep.slope_error", "|log-log slope of the RMS step part against h - 1|: the implicit step's "
-              f"h D term is first order in h{no_step}", abs(loglog_slope(h, step_h) - 1.0) if damped else float("nan"),
-              "-", tolerance=step_tol["slope"]),
+        *_step_checks(base, steps),
         Check("soft.timestep.slope", "log-log slope of Eq. 1's RMS residual against h (the step part plus the "
               "softness)", slope_h, "-"),
     ]
