@@ -4,6 +4,7 @@ controller with its tasks, stacked over a batch of runs that share one arm layou
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 
 import mujoco
@@ -16,7 +17,7 @@ from bracemj.core.model import Arm, site_plane_normal, task_axes
 from bracemj.errors import CaseError, ModelError
 from bracemj.law.contact import contact_tangents, current_loop_gains
 from bracemj.law.controller import PaperController
-from bracemj.law.gains import task_gains
+from bracemj.law.gains import task_gains, task_inertia
 from bracemj.law.tasks import PointTask, PostureTask, TangentialTask
 
 
@@ -173,21 +174,24 @@ def make_controller(cases: Sequence[Case], arms: Sequence[Arm]) -> PaperControll
         return cls.for_cases(cases, tasks=tasks, voltage_gain_V_per_Nm=gains,
                              joint_friction_Nm=np.stack([a.model.dof_frictionloss for a in arms]),
                              contact_tangents=contact_tangents(case0, arm0, data) if case0.braced else (),
-                             current_loop=_current_loop(cases, arms))
+                             current_loop=_current_loop(cases, arms, hand=hand))
     return cls.for_cases(cases, tasks=tasks, voltage_gain_V_per_Nm=gains)
 
 
-def _current_loop(cases: Sequence[Case], arms: Sequence[Arm]) -> np.ndarray | None:
+def _current_loop(cases: Sequence[Case], arms: Sequence[Arm], *, hand: PointTask) -> np.ndarray | None:
     """The contact law's current loop on each run's MODEL motors (:func:`bracemj.law.contact.current_loop_gains`),
-    (3, n, nv); None where the first case's braces are all under the normal law (v = K_v tau)."""
+    at each run's hand task natural frequency sqrt(K_p / Lambda) at q0, (3, n, nv); None where the first
+    case's braces are all under the normal law (v = K_v tau)."""
     if not any(b.force_law == "contact" for b in cases[0].active_braces):
         return None
     loops = []
-    for case, arm in zip(cases, arms, strict=True):
+    for r, (case, arm) in enumerate(zip(cases, arms, strict=True)):
         period = case.sensors.control_period_s or case.timestep_s
+        inertia_kg = task_inertia(arm.model, initial_data(case, arm), site=arm.hand_site, rows=hand.axes)
         loops.append(current_loop_gains(resistance_ohm=arm.resistance_ohm, inductance_H=arm.inductance_H,
-                                        torque_per_A=arm.gear * arm.motorconst_Nm_per_A, period_s=period,
-                                        delay_periods=case.sensors.delay_periods))
+                                        torque_per_A=arm.gear * arm.motorconst_Nm_per_A,
+                                        task_omega_rad_per_s=math.sqrt(hand.kp_N_per_m[r] / inertia_kg),
+                                        period_s=period, delay_periods=case.sensors.delay_periods))
     return np.stack(loops, axis=1)
 
 
