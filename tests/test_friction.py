@@ -190,35 +190,37 @@ def test_paper_case_with_the_contact_law_holds_its_force():
 
 
 def test_current_loop_gains_set_the_time_constant():
-    """(R + K_c) = L / T_c with T_c = max(1 / omega_h, 5 T (1 + d)); K_c = 0 where L / T_c < R,
-    and everywhere for omega_h = 0 (T_c infinite)."""
+    """(R + K_c) = L / T_c with T_c = max(5 ms, 5 T (1 + d), T_h); K_c = 0 where L / T_c < R, and
+    everywhere for T_h = inf."""
     r, ell, kk = np.array([0.6, 0.6]), np.array([0.1, 0.001]), np.array([0.6, 66.6])
-    for omega, period, delay, tc in ((19.1, 1e-3, 0, 1 / 19.1), (200.0, 1e-3, 0, 0.005), (200.0, 2e-3, 1, 0.02)):
-        loop = current_loop_gains(resistance_ohm=r, inductance_H=ell, torque_per_A=kk, task_omega_rad_per_s=omega,
-                                  period_s=period, delay_periods=delay)
+    for period, delay, task, tc in ((1e-3, 0, 0.0, 0.005), (2e-3, 1, 0.0, 0.02), (1e-3, 1, 0.052, 0.052)):
+        loop = current_loop_gains(resistance_ohm=r, inductance_H=ell, torque_per_A=kk, period_s=period,
+                                  delay_periods=delay, task_time_s=task)
         np.testing.assert_allclose(loop[2], [ell[0] / tc - r[0], 0.0], rtol=1e-15, atol=0)
         np.testing.assert_allclose(loop[0], (r + loop[2]) / kk, rtol=1e-15)
         np.testing.assert_array_equal(loop[1], kk)
-    still = current_loop_gains(resistance_ohm=r, inductance_H=ell, torque_per_A=kk, task_omega_rad_per_s=0.0,
-                               period_s=1e-3, delay_periods=0)
+    still = current_loop_gains(resistance_ohm=r, inductance_H=ell, torque_per_A=kk, period_s=1e-3, delay_periods=0,
+                               task_time_s=np.inf)
     np.testing.assert_array_equal(still[2], [0.0, 0.0])
 
 
-def test_current_loop_time_is_the_hand_task_natural_frequency(contact_loop):
-    """The loop built for a case: T_c = L / (R + K_c) equals 1 / sqrt(K_p / Lambda), Lambda the hand
-    rows' task-space inertia at q0 from the direct formula (W J M^-1 J^T W^T)^-1 on a dense M."""
-    loop = contact_loop
-    arm, case, hand = loop.arm, loop.case, loop.controller.tasks[0]
-    m = arm.model
-    d = initial_data(case, arm)
-    jac = np.zeros((3, m.nv))
-    mujoco.mj_jacSite(m, d, jac, None, arm.hand_site)
-    mass = compat.full_mass_matrix(m, d, np.zeros((m.nv, m.nv)))
-    wj = hand.axes @ jac
-    lam = np.trace(np.linalg.inv(wj @ np.linalg.solve(mass, wj.T))) / hand.axes.shape[0]
-    want_tc = 1.0 / np.sqrt(hand.kp_N_per_m[0] / lam)
-    k_c = loop.controller.current_loop[2, 0]
-    np.testing.assert_allclose(arm.inductance_H / (arm.resistance_ohm + k_c), want_tc, rtol=1e-12)
+def test_current_loop_on_a_measured_state_is_no_faster_than_the_hand_task():
+    """paper-real (a [sensors] table) under the contact law: T_c = L / (R + K_c) of its model's motors
+    equals 1 / sqrt(K_p / Lambda), Lambda the hand rows' task-space inertia at q0 by the direct formula
+    (W J M^-1 J^T W^T)^-1 on the dense M; the exact paper case keeps T_c = 5 ms."""
+    for name, sensed in (("paper-real", True), ("paper", False)):
+        case = load_case(name).replace_brace(0, force_law="contact")
+        loop = ClosedLoop(build_model(case), case)
+        arm, hand = loop.arm.controller_arm, loop.controller.tasks[0]
+        m, d = arm.model, initial_data(case, arm)
+        jac = np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jac, None, arm.hand_site)
+        mass = compat.full_mass_matrix(m, d, np.zeros((m.nv, m.nv)))
+        wj = hand.axes @ jac
+        lam = np.trace(np.linalg.inv(wj @ np.linalg.solve(mass, wj.T))) / hand.axes.shape[0]
+        want_tc = 1.0 / np.sqrt(hand.kp_N_per_m[0] / lam) if sensed else 0.005
+        k_c = loop.controller.current_loop[2, 0]
+        np.testing.assert_allclose(arm.inductance_H / (arm.resistance_ohm + k_c), want_tc, rtol=1e-12)
 
 
 def test_current_loop_voltage_is_the_winding_law():
@@ -226,8 +228,8 @@ def test_current_loop_voltage_is_the_winding_law():
     rng = np.random.default_rng(16)
     n, nv = 3, 4
     r, ell, kk = rng.uniform(0.3, 1.0, nv), rng.uniform(0.05, 0.2, nv), rng.uniform(0.2, 30.0, nv)
-    loop = np.repeat(current_loop_gains(resistance_ohm=r, inductance_H=ell, torque_per_A=kk, task_omega_rad_per_s=19.1,
-                                        period_s=1e-3, delay_periods=0)[:, None], n, axis=1)
+    loop = np.repeat(current_loop_gains(resistance_ohm=r, inductance_H=ell, torque_per_A=kk, period_s=1e-3,
+                                        delay_periods=0)[:, None], n, axis=1)
     qvel, current, tau = (rng.normal(size=(n, nv)) for _ in range(3))
     volt = np.empty((n, nv))
     current_loop_voltage(loop, qvel, current, tau, volt)

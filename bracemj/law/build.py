@@ -180,18 +180,22 @@ def make_controller(cases: Sequence[Case], arms: Sequence[Arm]) -> PaperControll
 
 def _current_loop(cases: Sequence[Case], arms: Sequence[Arm], *, hand: PointTask) -> np.ndarray | None:
     """The contact law's current loop on each run's MODEL motors (:func:`bracemj.law.contact.current_loop_gains`),
-    at each run's hand task natural frequency sqrt(K_p / Lambda) at q0, (3, n, nv); None where the first
-    case's braces are all under the normal law (v = K_v tau)."""
+    no faster than the hand task's 1 / sqrt(K_p / Lambda) at q0 where the run's state is measured
+    (a ``[sensors]`` table), (3, n, nv); None where the first case's braces are all under the
+    normal law (v = K_v tau)."""
     if not any(b.force_law == "contact" for b in cases[0].active_braces):
         return None
     loops = []
     for r, (case, arm) in enumerate(zip(cases, arms, strict=True)):
         period = case.sensors.control_period_s or case.timestep_s
-        inertia_kg = task_inertia(arm.model, initial_data(case, arm), site=arm.hand_site, rows=hand.axes)
+        task_time_s = 0.0
+        if not case.sensors.is_ideal:
+            inertia_kg = task_inertia(arm.model, initial_data(case, arm), site=arm.hand_site, rows=hand.axes)
+            stiffness = hand.kp_N_per_m[r] / inertia_kg
+            task_time_s = 1.0 / math.sqrt(stiffness) if stiffness > 0 else math.inf
         loops.append(current_loop_gains(resistance_ohm=arm.resistance_ohm, inductance_H=arm.inductance_H,
-                                        torque_per_A=arm.gear * arm.motorconst_Nm_per_A,
-                                        task_omega_rad_per_s=math.sqrt(hand.kp_N_per_m[r] / inertia_kg),
-                                        period_s=period, delay_periods=case.sensors.delay_periods))
+                                        torque_per_A=arm.gear * arm.motorconst_Nm_per_A, period_s=period,
+                                        delay_periods=case.sensors.delay_periods, task_time_s=task_time_s))
     return np.stack(loops, axis=1)
 
 

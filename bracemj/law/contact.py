@@ -23,15 +23,16 @@ motor constants (R, L, k K) tracks I_d = tau / (k K) with the time constant T_c 
     v = R I_d + k K \dot q + K_c (I_d - I),\qquad K_c = \max(0, L / T_c - R),
 
 so that L dI/dt = (R + K_c)(I_d - I): the current follows I_d with T_c = L / (R + K_c), and at
-I = I_d the voltage is the steady one, k K I = tau. T_c is the hand task's own time scale
-1 / omega_h, omega_h = sqrt(K_p / \bar\Lambda) its natural frequency at the initial posture
-(:func:`bracemj.law.gains.task_inertia`; 52 ms on the paper's arm, 3.0 Hz), or
-:data:`CURRENT_LOOP_PERIODS` control periods where those are longer (:func:`current_loop_gains`).
-The winding then follows the law's torque as fast as the hand's loop moves and no faster: a
-faster loop realizes the torque better on an exact robot (T_c = 5 ms: f_n within 0.017 N of
-30 N against 0.18 N at 52 ms) but passes what the law's torque carries above the tasks'
-frequencies, the noise of a measured state, straight into the motors (paper-real with
-``robust = true``: max |f_n - f_nd| 2.4 N at 5 ms, 1.0 N at 52 ms; docs/results.md).
+I = I_d the voltage is the steady one, k K I = tau. T_c is :data:`CURRENT_LOOP_TIME_S`, or
+:data:`CURRENT_LOOP_PERIODS` control periods where those are longer (:func:`current_loop_gains`),
+so halving the physics step keeps the same law. On a MEASURED state (a ``[sensors]`` table) T_c
+is at least the hand task's own time scale 1 / omega_h, omega_h = sqrt(K_p / \bar\Lambda) its
+natural frequency at q0 (:func:`bracemj.law.gains.task_inertia`; 52 ms on the paper's arm): the
+law's torque then carries the sensors' noise above the tasks' frequencies, which a fast loop
+passes straight into the motors (paper-real with ``robust = true``: max |f_n - f_nd| 2.4 N at
+T_c = 10 ms, 1.0 N at 52 ms), while the winding's own L/R filtered it under v = K_v tau. On an
+exact state there is no such noise, and the fast loop keeps a transient's torque (the UR5's
+start-up: contact lost 0.17 s and f_n up to 860 N at T_c = 80 ms, none at 5 ms).
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ from bracemj.errors import CaseError
 from bracemj.law.kernels import _JIT
 from bracemj.law.params import RANK_RTOL
 
+#: T_c of the contact law's current loop on an exact state [s]: 33 times shorter than the paper
+#: motor's L/R (0.167 s), so the torque lags the law's by T_c d(tau)/dt instead (0.02 N of f_n on
+#: the paper's arm against 0.6 N), and 4 times the contact's time constant (0.02 s) shorter.
+CURRENT_LOOP_TIME_S = 0.005
 #: The shortest T_c in control periods T (times 1 + the command's delay) [-]: the loop's current
 #: error decays by 1 - T/T_c per period (the winding integrated exactly with v held, v read at
 #: the period's start), 0.8 at 5, monotone and far from the stability limit T_c = T/2.
@@ -102,30 +107,29 @@ def _check_rows(case: Case, arm: Arm, data: mujoco.MjData, tangents: Sequence[np
 
 
 def current_loop_gains(*, resistance_ohm: np.ndarray, inductance_H: np.ndarray, torque_per_A: np.ndarray,
-                       task_omega_rad_per_s: float, period_s: float, delay_periods: int) -> np.ndarray:
+                       period_s: float, delay_periods: int, task_time_s: float = 0.0) -> np.ndarray:
     r"""The contact law's current loop (:func:`current_loop_voltage`) for one run's motors.
 
     .. math::
-        T_c = \max(1 / \omega_h, N T (1 + d)),\qquad K_c = \max(0, L / T_c - R)
+        T_c = \max(T_0, N T (1 + d), T_h),\qquad K_c = \max(0, L / T_c - R)
 
-    with omega_h the hand task's natural frequency (the module), N = :data:`CURRENT_LOOP_PERIODS`,
-    T the control period and d the command's delay in periods (a delayed loop needs the longer
-    T_c to stay monotone).
+    with T_0 = :data:`CURRENT_LOOP_TIME_S`, N = :data:`CURRENT_LOOP_PERIODS`, T the control
+    period, d the command's delay in periods (a delayed loop needs the longer T_c to stay
+    monotone) and T_h the hand task's time scale on a measured state (the module).
 
     Args:
         resistance_ohm: R per motor, (nv,) [Ohm].
         inductance_H: L per motor, (nv,) [H].
         torque_per_A: k K per motor, (nv,) [N m/A = V s/rad].
-        task_omega_rad_per_s: omega_h [rad/s], >= 0 (0, a hand task without stiffness: T_c = inf,
-            K_c = 0, the feed-forward v = R I_d + k K qdot alone).
         period_s: T [s].
         delay_periods: d [-].
+        task_time_s: T_h [s], >= 0 (0 on an exact state; inf: K_c = 0, the feed-forward
+            v = R I_d + k K qdot alone).
 
     Returns:
         (3, nv): (R + K_c) / (k K) [V/(N m)], k K [V s/rad], K_c [Ohm].
     """
-    task_time_s = 1.0 / task_omega_rad_per_s if task_omega_rad_per_s > 0 else np.inf
-    tc = max(task_time_s, CURRENT_LOOP_PERIODS * period_s * (1 + delay_periods))
+    tc = max(CURRENT_LOOP_TIME_S, CURRENT_LOOP_PERIODS * period_s * (1 + delay_periods), task_time_s)
     loop = np.maximum(0.0, np.asarray(inductance_H, dtype=float) / tc - resistance_ohm)
     return np.stack([(resistance_ohm + loop) / torque_per_A, np.asarray(torque_per_A, dtype=float), loop])
 
