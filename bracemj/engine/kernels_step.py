@@ -51,16 +51,12 @@ def control_step(time_s, layout, data, params, gathered, out):  # pragma: no cov
     kernels.site_jacobians(lay.chain, d.cdof, d.cdof_dot, tree_com, g.site_pos, g.qvel, g.jac, g.jdot_qvel)
     state = LawState(g.qpos, g.qvel, g.bias, g.site_pos, g.jac, g.jdot_qvel, d.qld, d.qld_diag_inv, lay.rowadr,
                      lay.rownnz, lay.colind)
-    l, rdot, nrm, curvature, jc = task_torque(time_s, prm, state, o)
+    l, rdot, nrm, curvature, jc = task_torque(time_s, prm, state, o, prm.contact)
     p, lost = o.b.shape[1], 0
-    if p:
-        if jc.shape[1] == p:   # the normal law: B straight into the output
-            kernels.ld_solve(lay.rowadr, lay.rownnz, lay.colind, d.qld, d.qld_diag_inv, jc, o.b)
-            force_torque(prm, state, l, rdot, nrm, curvature, jc, o.b, o)
-        else:                  # the contact law's tangent rows too
-            b = np.empty(jc.shape)
-            kernels.ld_solve(lay.rowadr, lay.rownnz, lay.colind, d.qld, d.qld_diag_inv, jc, b)
-            force_torque(prm, state, l, rdot, nrm, curvature, jc, b, o)
+    if p:   # B straight into the output under the normal law; the contact law's tangent rows too
+        b = o.b if jc.shape[1] == p else kernels.unspecialized(np.empty(jc.shape))
+        kernels.ld_solve(lay.rowadr, lay.rownnz, lay.colind, d.qld, d.qld_diag_inv, jc, b)
+        force_torque(prm, state, l, rdot, nrm, curvature, jc, b, o, prm.joint_friction, prm.contact)
     for r in range(n):
         if o.rank[r] < p:
             lost += 1

@@ -16,7 +16,15 @@ parameters (:class:`bracemj.law.params.LawParams`), in three calls: :func:`task_
    (:func:`bracemj.law.kernels.ld_solve`);
 7. the force law (Eqs. 17-19, 25; :func:`bracemj.law.kernels.force_law`), with the joints' dry
    friction as the law models it (:func:`bracemj.law.kernels.dry_friction`) in its bias where
-   the model file states any (``LawParams.dry``).
+   the model file states any (``LawParams.joint_friction``), or the contact law
+   (``LawParams.contact``: the tangential forces set too, :func:`_contact_torque`).
+
+The dry friction and the contact law are chosen by type: their fields are None where a case
+has neither, and numba drops a branch on ``x is None`` of an argument x typed None before it
+types the rest, so the paper's case compiles neither (numba compiles a function once per
+signature, and the specialization for None arguments holds no code of theirs). Both laws call
+:func:`bracemj.law.kernels.force_law` with the same argument types
+(:func:`bracemj.law.kernels.unspecialized`): one compiled force law.
 
 Two compiled callers run them: :func:`bracemj.engine.kernels_step.control_step` gathers the state
 from MjData's arrays first and solves with ``qLD`` (the single run, the batched engine), and
@@ -136,10 +144,11 @@ def law_outputs(*, n: int, nv: int, p: int) -> LawOut:
 
 
 @numba.njit(**_JIT)
-def task_torque(time_s, params, state, out):  # pragma: no cover - compiled
+def task_torque(time_s, params, state, out, contact):  # pragma: no cover - compiled
     """The law up to the mass solve: the tasks' torque l (n, nv) [N m] and J q̇ (n, S, 3) [m/s];
     for p > 0 the braces' normals (n, p, 3), curvature terms (n, p) [m/s^2] and J_c (n, p, nv)
-    [m/rad]; for p = 0 (the free arm) tau = l is written into ``out``."""
+    [m/rad], followed by the contact law's tangent rows where ``contact`` (``params.contact``)
+    is not None; for p = 0 (the free arm) tau = l is written into ``out``."""
     prm, s = params, state
     n, ns, nv = s.jac.shape[0], s.jac.shape[1], s.jac.shape[3]
     k, p = prm.w.shape[0], prm.surfaces.shape[0]
@@ -161,7 +170,8 @@ def task_torque(time_s, params, state, out):  # pragma: no cover - compiled
         if prm.bias_gain[r] != 0.0:
             for j in range(nv):
                 l[r, j] = l[r, j] + prm.bias_gain[r] * s.bias[r, j]
-    rows_c = p + prm.tangent_dirs.shape[0] if p else 0   # the contact law's tangent rows after the normal ones
+    m = 0 if contact is None else contact.tangent_dirs.shape[0]   # the contact law's tangent rows,
+    rows_c = p + m if p else 0                                    # after the normal ones
     nrm, curvature, jc = np.empty((n, rows_c, 3)), np.empty((n, rows_c)), np.empty((n, rows_c, nv))
     if p == 0:
         for r in range(n):
@@ -171,31 +181,30 @@ def task_torque(time_s, params, state, out):  # pragma: no cover - compiled
                 out.volt[r, j] = prm.gain[r, j] * l[r, j]
     else:
         _constraint_rows(prm.surfaces, s.site_pos, s.jac, rdot, nrm[:, :p], curvature[:, :p], jc[:, :p])
-        if rows_c > p:
-            kernels.tangent_rows(prm.tangent_dirs, prm.tangent_brace, s.jac, nrm, curvature, jc, p)
+        if contact is not None:
+            kernels.tangent_rows(contact.tangent_dirs, contact.tangent_brace, s.jac, nrm, curvature, jc, p)
     return l, rdot, nrm, curvature, jc
 
 
-@numba.njit(**{**_JIT, "inline": "always"})   # (a thin call: one level less for LLVM to re-optimize)
-def force_torque(params, state, l, rdot, nrm, curvature, jc, b, out):  # pragma: no cover - compiled
+@numba.njit(**_JIT)
+def force_torque(params, state, l, rdot, nrm, curvature, jc, b, out, friction, contact):  # pragma: no cover
     """The force law (:func:`bracemj.law.kernels.force_law`) after the mass solve, ``b`` = J_c M^-1
-    of all the rows of ``jc`` (``out.b`` itself under the normal law)."""
+    of all the rows of ``jc`` (``out.b`` itself under the normal law); ``friction`` and
+    ``contact`` are ``params.joint_friction`` and ``params.contact`` (None: compiled without)."""
     prm = params
     p = out.b.shape[1]
-    rows = jc.shape[1]
     bias = state.bias
-    comp = np.zeros((0, 0))
-    if prm.dry:   # the law's model of the joints' dry friction in its bias (kernels.dry_friction)
+    if friction is not None:   # the law's model of the joints' dry friction in its bias (kernels.dry_friction)
         comp = np.empty(bias.shape)
-        kernels.dry_friction(state.qvel, prm.joint_friction, prm.friction_speed, comp)
+        kernels.dry_friction(state.qvel, friction, prm.friction_speed, comp)
         bias = bias + comp
-    if rows == p:
+    if contact is None:
         kernels.force_law(b, jc, 0, l, bias, state.jdot_qvel[:, 1:], nrm, curvature, prm.force[0], prm.force[1],
                           prm.sliding, prm.stick_speed, rdot, state.jac, prm.rank_rtol, prm.gain, out.tau, out.volt,
                           out.a, out.big_a, out.rank)
     else:
-        _contact_torque(prm, state, l, rdot, nrm, curvature, jc, b, bias, out)
-    if prm.dry:   # a restored to the physical one (Eq. 1's prediction adds the friction MuJoCo applied)
+        _contact_torque(prm, contact, state, l, rdot, nrm, curvature, jc, b, bias, out)
+    if friction is not None:   # a restored to the physical one (Eq. 1's prediction adds the friction MuJoCo applied)
         n, nv = out.b.shape[0], out.b.shape[2]
         for r in range(n):
             for i in range(p):
@@ -204,10 +213,11 @@ def force_torque(params, state, l, rdot, nrm, curvature, jc, b, out):  # pragma:
 
 
 @numba.njit(**_JIT)
-def _contact_torque(prm, state, l, rdot, nrm, curvature, jc, b, bias, out):  # pragma: no cover - compiled
-    """The contact law: Eq. 25 on the normal and tangent rows, the normal forces at f_nd and the
-    tangential ones at :func:`bracemj.law.kernels.contact_targets`; B, a, A of the normal rows
-    out, the tangent rows eliminated (:func:`bracemj.law.kernels.normal_schur`)."""
+def _contact_torque(prm, contact, state, l, rdot, nrm, curvature, jc, b, bias, out):  # pragma: no cover - compiled
+    """The contact law (``contact``: :class:`bracemj.law.params.ContactParams`): Eq. 25 on the
+    normal and tangent rows, the normal forces at f_nd and the tangential ones at
+    :func:`bracemj.law.kernels.contact_targets`, no sliding friction (the contact sticks); B, a,
+    A of the normal rows out, the tangent rows eliminated (:func:`bracemj.law.kernels.normal_schur`)."""
     n, rows, nv = b.shape
     p = out.b.shape[1]
     force = np.empty((n, rows))
@@ -215,18 +225,20 @@ def _contact_torque(prm, state, l, rdot, nrm, curvature, jc, b, bias, out):  # p
     row_jac = np.empty((n, 1 + rows, 3, nv))   # each row's site Jacobian (the rank's scale)
     for r in range(n):
         for q in range(rows):
-            site = 1 + (q if q < p else prm.tangent_brace[q - p])
+            site = 1 + (q if q < p else contact.tangent_brace[q - p])
             for c in range(3):
                 jdot[r, q, c] = state.jdot_qvel[r, site, c]
                 for j in range(nv):
                     row_jac[r, 1 + q, c, j] = state.jac[r, site, c, j]
         for i in range(p):
             force[r, i] = prm.force[0, r, i]
-    kernels.contact_targets(prm.tangent_dirs, prm.tangent_brace, prm.tangent_target, prm.tangent_gains,
-                            prm.cone_limit, state.site_pos, rdot, force, p)
+    kernels.contact_targets(contact.tangent_dirs, contact.tangent_brace, contact.tangent_target,
+                            contact.tangent_gains, contact.cone_limit, state.site_pos, rdot, force, p)
     a, big_a, rank = np.empty((n, rows)), np.empty((n, rows, rows)), np.empty(n, dtype=np.int64)
-    kernels.force_law(b, jc, 0, l, bias, jdot, nrm, curvature, force, np.zeros((n, rows)), False,
-                      np.zeros(rows), rdot, row_jac, prm.rank_rtol, prm.gain, out.tau, out.volt, a, big_a, rank)
+    g = kernels.unspecialized   # the normal law's argument types (one compiled force_law)
+    kernels.force_law(b, jc, 0, l, bias, g(jdot), nrm, curvature, g(force), g(np.zeros((n, rows))), g(False),
+                      g(np.zeros(rows)), rdot, g(row_jac), prm.rank_rtol, prm.gain, out.tau, out.volt, g(a), g(big_a),
+                      g(rank))
     kernels.normal_schur(b, a, big_a, p, out.b, out.a, out.big_a)
     for r in range(n):
         out.rank[r] = rank[r] - (rows - p)
@@ -253,7 +265,7 @@ def _constraint_rows(surfaces, site_pos, jac, rdot, nrm, curvature, jc):  # prag
 def law_before_mass(time_s, params, state, out):  # pragma: no cover - compiled
     """:func:`task_torque` as an entry point (:func:`bind`), for a state gathered in Python whose
     caller applies M^-1 itself."""
-    return task_torque(time_s, params, state, out)
+    return task_torque(time_s, params, state, out, params.contact)
 
 
 @numba.njit(**_JIT)
@@ -261,4 +273,4 @@ def law_after_mass(params, state, terms, b, out):  # pragma: no cover - compiled
     """:func:`force_torque` as an entry point, ``terms`` those :func:`law_before_mass` returned and
     ``b`` = J_c M^-1 of their J_c."""
     l, rdot, nrm, curvature, jc = terms
-    force_torque(params, state, l, rdot, nrm, curvature, jc, b, out)
+    force_torque(params, state, l, rdot, nrm, curvature, jc, b, out, params.joint_friction, params.contact)

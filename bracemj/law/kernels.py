@@ -24,10 +24,28 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numba.core import types
+from numba.core.imputils import impl_ret_borrowed
+from numba.extending import intrinsic
 
 #: Compiled once and cached on disk; float division by zero gives inf/NaN as in numpy (a
 #: brace whose B row vanishes is caught by the rank, not by an exception).
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+
+
+@intrinsic
+def unspecialized(typingctx, x):  # pragma: no cover - compiled
+    """``x`` itself, typed as the arguments the law is bound with: an array as one of any layout
+    ('A', as :func:`bracemj.law.compiled.bind` types MjData's and a ``Batch``'s arrays), a
+    literal as its plain type. A kernel called with an array the law allocated (layout 'C') or
+    a constant is otherwise compiled once more for those types."""
+    typ = x.copy(layout="A") if isinstance(x, types.Array) else types.unliteral(x)
+
+    def codegen(context, builder, signature, args):
+        value = context.cast(builder, args[0], signature.args[0], signature.return_type)
+        return impl_ret_borrowed(context, builder, signature.return_type, value)
+
+    return typ(x), codegen
 
 
 @numba.njit(**_JIT)

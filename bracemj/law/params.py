@@ -35,6 +35,24 @@ FRICTION_SPEED_RAD_PER_S = 0.05
 CONTACT_CONE_SHARE = 0.8
 
 
+class ContactParams(NamedTuple):
+    """The contact law's m tangent rows, for n runs.
+
+    Attributes:
+        tangent_dirs: World directions u_t, (m, 3) [-] (:func:`bracemj.law.contact.contact_tangents`).
+        tangent_brace: The brace of each, (m,).
+        tangent_target: u^T r_t of its brace's target, (n, m) [m].
+        tangent_gains: K_p, K_d of its brace's tangential task, (2, n, m) [N/m; N s/m].
+        cone_limit: Per brace, :data:`CONTACT_CONE_SHARE` mu f_nd, (n, p) [N].
+    """
+
+    tangent_dirs: np.ndarray
+    tangent_brace: np.ndarray
+    tangent_target: np.ndarray
+    tangent_gains: np.ndarray
+    cone_limit: np.ndarray
+
+
 class LawParams(NamedTuple):
     """Everything the law needs besides the state, for n runs (S sites: the hand, then the braces).
 
@@ -63,15 +81,15 @@ class LawParams(NamedTuple):
         posture_gains: Its K_p [N m/rad], K_d [N m s/rad], (2, n).
         projector_rtol: :data:`bracemj.law.tasks.PROJECTOR_RTOL`.
         bias_gain: The hand task's g per run: 1 adds the bias h + g(q) + D q̇ to l, (n,) [-].
-        joint_friction: The joints' dry friction F (``frictionloss``) per run, (n, nv) [N m].
-        dry: Whether any F is non-zero (else the law's bias is MuJoCo's alone).
+        joint_friction: The joints' dry friction F (``frictionloss``) per run, (n, nv) [N m]; None
+            where every F is zero (the law's bias is then MuJoCo's alone).
         friction_speed: v_s of the dry-friction model, :data:`FRICTION_SPEED_RAD_PER_S` [rad/s].
-        tangent_dirs: The contact law's m tangent rows, world directions, (m, 3) [-]
-            (:func:`bracemj.law.contact.contact_tangents`); (0, 3): every brace's law is "normal".
-        tangent_brace: The brace of each, (m,).
-        tangent_target: u^T r_t of its brace's target, (n, m) [m].
-        tangent_gains: K_p, K_d of its brace's tangential task, (2, n, m) [N/m; N s/m].
-        cone_limit: Per brace, :data:`CONTACT_CONE_SHARE` mu f_nd, (n, p) [N].
+        contact: The contact law's tangent rows (:class:`ContactParams`); None: every brace's law
+            is "normal".
+
+    The two fields that may be None choose, by their type, what the law is compiled with
+    (:mod:`bracemj.law.compiled`): a case without dry friction or without the contact law
+    compiles neither.
     """
 
     w: np.ndarray
@@ -95,14 +113,10 @@ class LawParams(NamedTuple):
     posture_gains: np.ndarray
     projector_rtol: float
     bias_gain: np.ndarray
-    joint_friction: np.ndarray
-    dry: bool
+    joint_friction: np.ndarray | None
     friction_speed: float
-    tangent_dirs: np.ndarray
-    tangent_brace: np.ndarray
-    tangent_target: np.ndarray
-    tangent_gains: np.ndarray
-    cone_limit: np.ndarray
+    contact: ContactParams | None
+
 
 
 def surface_row(surface: Surface) -> np.ndarray:
@@ -181,19 +195,18 @@ def law_params(*, tasks: Sequence, surfaces: Sequence[Surface], force_N: np.ndar
         posture_gains=_c([posture[0].kp_Nm_per_rad, posture[0].kd_Nms_per_rad] if posture else np.zeros((2, n))),
         projector_rtol=PROJECTOR_RTOL,
         bias_gain=_c(np.zeros(n) if hand.bias_gain is None else hand.bias_gain),
-        joint_friction=_c(friction), dry=bool(np.any(friction > 0.0)), friction_speed=FRICTION_SPEED_RAD_PER_S,
-        **_contact_params(tasks, contact_tangents, force_N, friction_mu),
+        joint_friction=_c(friction) if np.any(friction > 0.0) else None, friction_speed=FRICTION_SPEED_RAD_PER_S,
+        contact=_contact_params(tasks, contact_tangents, force_N, friction_mu),
     )
 
 
 def _contact_params(tasks: Sequence, contact_tangents: Sequence[np.ndarray], force_N: np.ndarray,
-                    friction_mu: np.ndarray | None) -> dict[str, np.ndarray]:
-    """The contact law's fields of :class:`LawParams` (none with every brace's law "normal")."""
-    n, p = force_N.shape
+                    friction_mu: np.ndarray | None) -> ContactParams | None:
+    """The contact law's :class:`ContactParams` (None with every brace's law "normal")."""
+    p = force_N.shape[1]
     rows = [(i, u) for i, dirs in enumerate(contact_tangents[:p]) for u in dirs]
     if not rows:
-        return dict(tangent_dirs=np.zeros((0, 3)), tangent_brace=np.zeros(0, dtype=np.int64),
-                    tangent_target=np.zeros((n, 0)), tangent_gains=np.zeros((2, n, 0)), cone_limit=np.zeros((n, p)))
+        return None
     by_site = {t.site_index: t for t in tasks if isinstance(t, TangentialTask)}
     target, kp, kd = [], [], []
     for i, u in rows:
@@ -201,7 +214,8 @@ def _contact_params(tasks: Sequence, contact_tangents: Sequence[np.ndarray], for
         target.append(task.target_m @ u)
         kp.append(task.kp_N_per_m)
         kd.append(task.kd_Ns_per_m)
-    return dict(tangent_dirs=_c([u for _, u in rows]), tangent_brace=np.asarray([i for i, _ in rows], dtype=np.int64),
-                tangent_target=_c(np.stack(target, axis=1)), tangent_gains=_c([np.stack(kp, axis=1),
-                                                                              np.stack(kd, axis=1)]),
-                cone_limit=_c(CONTACT_CONE_SHARE * friction_mu * force_N))
+    return ContactParams(tangent_dirs=_c([u for _, u in rows]),
+                         tangent_brace=np.asarray([i for i, _ in rows], dtype=np.int64),
+                         tangent_target=_c(np.stack(target, axis=1)),
+                         tangent_gains=_c([np.stack(kp, axis=1), np.stack(kd, axis=1)]),
+                         cone_limit=_c(CONTACT_CONE_SHARE * friction_mu * force_N))

@@ -52,7 +52,8 @@ def reference_command(controller: PaperController, state: State, solve_mass: Mas
     tau, volt, a = np.empty((n, nv)), np.empty((n, nv)), np.empty((n, p))
     big_a, rank_b = np.empty((n, p, p)), np.empty(n, dtype=np.int64)
     # The law's dry-friction model, F tanh(q̇ / v_s), in its bias; a then without it (as Eq. 1 reads it).
-    comp = prm.joint_friction * np.tanh(_c(state.qvel) / prm.friction_speed)
+    friction = 0.0 if prm.joint_friction is None else prm.joint_friction   # None: no dry friction
+    comp = friction * np.tanh(_c(state.qvel) / prm.friction_speed)
     kernels.force_law(b, jc, 0, l, _c(state.bias + comp), _c(state.brace_jdot_qvel), nrm, curvature, prm.force[0],
                       prm.force[1], prm.sliding, prm.stick_speed, _c(rdot), site_jac, prm.rank_rtol, prm.gain, tau,
                       volt, a, big_a, rank_b)
