@@ -34,7 +34,8 @@ from collections import defaultdict
 import bracemj
 
 #: The child: records numba's compile events, runs the console script's entry point, writes the
-#: events (start/end time [s], depth, function, signature) to the file named by its first argument.
+#: events (start [s], wall and CPU time [s], depth, function, signature) to the file named by its
+#: first argument.
 _CHILD = r"""
 import json, pathlib, sys, time
 from numba.core import event
@@ -44,12 +45,13 @@ stack, done = [], []
 class _Listener(event.Listener):
     def on_start(self, ev):
         d = ev.data["dispatcher"]
-        stack.append((time.perf_counter(), f"{d.py_func.__module__}.{d.py_func.__qualname__}",
+        stack.append((time.perf_counter(), time.process_time(), f"{d.py_func.__module__}.{d.py_func.__qualname__}",
                       ", ".join(str(a) for a in ev.data["args"])))
 
     def on_end(self, ev):
-        start, name, sig = stack.pop()
-        done.append(dict(start=start, end=time.perf_counter(), depth=len(stack), name=name, sig=sig))
+        start, cpu, name, sig = stack.pop()
+        done.append(dict(start=start, wall=time.perf_counter() - start, cpu=time.process_time() - cpu,
+                         depth=len(stack), name=name, sig=sig))
 
 event.register("numba:compile", _Listener())
 path = pathlib.Path(sys.argv.pop(1))
@@ -94,24 +96,28 @@ def run_child(args: list[str]) -> dict:
 
 def report(title: str, result: dict) -> None:
     """Print one child run: its figures, its compilations (tree, then per function)."""
-    events = sorted(result["events"], key=lambda e: e["start"])
-    top = sum(e["end"] - e["start"] for e in events if e["depth"] == 0)
+    events = sorted(result["events"], key=lambda e: e["start"])   # callers first: a callee starts inside
+    top = sum(e["wall"] for e in events if e["depth"] == 0)
+    top_cpu = sum(e["cpu"] for e in events if e["depth"] == 0)
     print(f"\n== {title}: bracemj {' '.join(result['args'])}")
     print(f"wall {result['wall']:.1f} s, user+sys CPU {result['cpu']:.1f} s, load {result['load'][0]:.2f} -> "
-          f"{result['load'][1]:.2f}, exit {result['code']}, numba compiling {top:.1f} s "
+          f"{result['load'][1]:.2f}, exit {result['code']}, numba compiling {top:.1f} s wall, {top_cpu:.1f} s CPU "
           f"({len(events)} compilations)")
+    if events:
+        print("  wall [s] CPU [s]  function(signature), a callee indented under its caller")
     if result["code"]:
         print(result["stderr"].strip())
     for e in events:
         sig = e["sig"] if len(e["sig"]) <= _SIG_CHARS else e["sig"][:_SIG_CHARS] + "..."
-        print(f"  {'  ' * e['depth']}{e['end'] - e['start']:6.2f} s  {e['name'].removeprefix('bracemj.')}({sig})")
-    per: dict[str, list[float]] = defaultdict(list)
+        print(f"  {e['wall']:6.2f} {e['cpu']:6.2f}  {'  ' * e['depth']}{e['name'].removeprefix('bracemj.')}({sig})")
+    per: dict[str, list[tuple[float, float]]] = defaultdict(list)
     for e in events:
-        per[e["name"]].append(e["end"] - e["start"])
+        per[e["name"]].append((e["wall"], e["cpu"]))
     if per:
-        print("  per function (inclusive, summed over its signatures):")
-        for name, times in sorted(per.items(), key=lambda kv: -sum(kv[1])):
-            print(f"    {sum(times):6.2f} s  x{len(times)}  {name.removeprefix('bracemj.')}")
+        print("  per function (inclusive, summed over its signatures): wall [s], CPU [s], signatures")
+        for name, times in sorted(per.items(), key=lambda kv: -sum(w for w, _ in kv[1])):
+            print(f"  {sum(w for w, _ in times):6.2f} {sum(c for _, c in times):6.2f}  x{len(times)}  "
+                  f"{name.removeprefix('bracemj.')}")
 
 
 def main() -> None:

@@ -51,7 +51,7 @@ def control_step(time_s, layout, data, params, gathered, out):  # pragma: no cov
     kernels.site_jacobians(lay.chain, d.cdof, d.cdof_dot, tree_com, g.site_pos, g.qvel, g.jac, g.jdot_qvel)
     state = LawState(g.qpos, g.qvel, g.bias, g.site_pos, g.jac, g.jdot_qvel, d.qld, d.qld_diag_inv, lay.rowadr,
                      lay.rownnz, lay.colind)
-    l, rdot, nrm, curvature, jc = task_torque(time_s, prm, state, o, prm.contact)
+    l, rdot, nrm, curvature, jc = task_torque(time_s, prm, state, o, prm.curved, prm.posture, prm.contact)
     p, lost = o.b.shape[1], 0
     if p:   # B straight into the output under the normal law; the contact law's tangent rows too
         b = o.b if jc.shape[1] == p else kernels.unspecialized(np.empty(jc.shape))

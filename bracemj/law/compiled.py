@@ -19,10 +19,11 @@ parameters (:class:`bracemj.law.params.LawParams`), in three calls: :func:`task_
    the model file states any (``LawParams.joint_friction``), or the contact law
    (``LawParams.contact``: the tangential forces set too, :func:`_contact_torque`).
 
-The dry friction and the contact law are chosen by type: their fields are None where a case
-has neither, and numba drops a branch on ``x is None`` of an argument x typed None before it
-types the rest, so the paper's case compiles neither (numba compiles a function once per
-signature, and the specialization for None arguments holds no code of theirs). Both laws call
+The curved tasks, the posture task, the dry friction and the contact law are chosen by type:
+their fields of ``LawParams`` are None where a case has none, and numba drops a branch on
+``x is None`` of an argument x typed None before it types the rest, so the paper's case
+compiles none of their code (numba compiles a function once per signature; the
+specialization for None arguments holds only what the case uses). Both force laws call
 :func:`bracemj.law.kernels.force_law` with the same argument types
 (:func:`bracemj.law.kernels.unspecialized`): one compiled force law.
 
@@ -144,25 +145,26 @@ def law_outputs(*, n: int, nv: int, p: int) -> LawOut:
 
 
 @numba.njit(**_JIT)
-def task_torque(time_s, params, state, out, contact):  # pragma: no cover - compiled
+def task_torque(time_s, params, state, out, curved, posture, contact):  # pragma: no cover - compiled
     """The law up to the mass solve: the tasks' torque l (n, nv) [N m] and J q̇ (n, S, 3) [m/s];
     for p > 0 the braces' normals (n, p, 3), curvature terms (n, p) [m/s^2] and J_c (n, p, nv)
-    [m/rad], followed by the contact law's tangent rows where ``contact`` (``params.contact``)
-    is not None; for p = 0 (the free arm) tau = l is written into ``out``."""
+    [m/rad], followed by the contact law's tangent rows; for p = 0 (the free arm) tau = l is
+    written into ``out``. ``curved``, ``posture`` and ``contact`` are those fields of ``params``
+    (None: compiled without)."""
     prm, s = params, state
     n, ns, nv = s.jac.shape[0], s.jac.shape[1], s.jac.shape[3]
     k, p = prm.w.shape[0], prm.surfaces.shape[0]
-    rows = np.empty((n, k + prm.curved_rows, nv))
+    rows = np.empty((n, k + (0 if curved is None else curved.rows), nv))
     e, l, rdot = np.empty((n, k)), np.empty((n, nv)), np.empty((n, ns, 3))
     kernels.task_terms(prm.w, prm.k_hand, s.jac, s.site_pos, s.qvel, time_s, prm.omega, prm.reference,
                        prm.gains, prm.circle, rows, e, l, out.target, out.err, rdot)
-    if prm.curved_rows:
-        kernels.curved_task_terms(prm.curved_sites, prm.curved_geometry, prm.curved_target, prm.curved_gains, s.jac,
-                                  s.site_pos, rdot, k, rows, l)
-    if prm.posture_qref.shape[1]:   # last: l + (I - R^+ R) raw over the rows of all the others
+    if curved is not None:
+        kernels.curved_task_terms(curved.sites, curved.geometry, curved.target, curved.gains, s.jac, s.site_pos, rdot,
+                                  k, rows, l)
+    if posture is not None:   # last: l + (I - R^+ R) raw over the rows of all the others
         projected = np.empty((n, nv))
-        kernels.posture_torque(prm.posture_qref, prm.posture_gains[0], prm.posture_gains[1], s.qpos, s.qvel, rows,
-                               prm.projector_rtol, projected)
+        kernels.posture_torque(posture.qref, posture.gains[0], posture.gains[1], s.qpos, s.qvel, rows, posture.rtol,
+                               projected)
         for r in range(n):
             for j in range(nv):
                 l[r, j] = l[r, j] + projected[r, j]
@@ -265,7 +267,7 @@ def _constraint_rows(surfaces, site_pos, jac, rdot, nrm, curvature, jc):  # prag
 def law_before_mass(time_s, params, state, out):  # pragma: no cover - compiled
     """:func:`task_torque` as an entry point (:func:`bind`), for a state gathered in Python whose
     caller applies M^-1 itself."""
-    return task_torque(time_s, params, state, out, params.contact)
+    return task_torque(time_s, params, state, out, params.curved, params.posture, params.contact)
 
 
 @numba.njit(**_JIT)

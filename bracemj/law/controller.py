@@ -211,7 +211,7 @@ class PaperController:
     @property
     def task_rows(self) -> int:
         """Number of the tasks' rows R (the linear tasks' and the curved tangential tasks')."""
-        return self.params.w.shape[0] + self.params.curved_rows
+        return self.params.w.shape[0] + (0 if self.params.curved is None else self.params.curved.rows)
 
     @property
     def p(self) -> int:

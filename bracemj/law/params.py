@@ -35,6 +35,39 @@ FRICTION_SPEED_RAD_PER_S = 0.05
 CONTACT_CONE_SHARE = 0.8
 
 
+class CurvedParams(NamedTuple):
+    """The m tangential tasks on curved surfaces (rows that follow the site), for n runs.
+
+    Attributes:
+        sites: Per task: its site, 1 if planar (one tangent in the arm's plane) else 0 (two
+            tangents), its first row among the curved tasks' rows, (m, 3).
+        geometry: Per task: its surface's geometry row and the plane normal w, (m, 11).
+        target: r_t, (n, m, 3) [m].
+        gains: K_p, K_d, (2, n, m) [N/m; N s/m].
+        rows: Rows of the curved tasks in all.
+    """
+
+    sites: np.ndarray
+    geometry: np.ndarray
+    target: np.ndarray
+    gains: np.ndarray
+    rows: int
+
+
+class PostureParams(NamedTuple):
+    """The posture task (last: it acts in the other tasks' null space), for n runs.
+
+    Attributes:
+        qref: q_ref, (n, nv) [rad].
+        gains: K_p [N m/rad], K_d [N m s/rad], (2, n).
+        rtol: The projection's rank threshold, :data:`bracemj.law.tasks.PROJECTOR_RTOL`.
+    """
+
+    qref: np.ndarray
+    gains: np.ndarray
+    rtol: float
+
+
 class ContactParams(NamedTuple):
     """The contact law's m tangent rows, for n runs.
 
@@ -64,22 +97,14 @@ class LawParams(NamedTuple):
             [m] and rdot_d = cos(wt) VV - sin(wt) VU [m/s], (5, n, k).
         gains: K_p, K_d per linear row, (2, n, k) [N/m; N s/m].
         circle: The hand's circle c, rho u, rho v, (3, n, 3) [m].
-        curved_sites: Per tangential task on a curved surface: its site, 1 if planar (one
-            tangent in the arm's plane) else 0 (two tangents), its first row among the curved
-            tasks' rows, (m, 3).
-        curved_geometry: Per such task: its surface's geometry row and the plane normal w, (m, 11).
-        curved_target: r_t, (n, m, 3) [m].
-        curved_gains: K_p, K_d, (2, n, m) [N/m; N s/m].
-        curved_rows: Rows of the curved tasks in all.
+        curved: The tangential tasks on curved surfaces (:class:`CurvedParams`); None: none.
         surfaces: The p braces' surfaces under force control, geometry rows, (p, 8).
         force: f_nd and K of Eq. 19 per run and brace, (2, n, p) [N; -].
         sliding: Whether any K is non-zero (else J_t is not formed).
         stick_speed: Per brace, (p,) [m/s].
         rank_rtol: :data:`RANK_RTOL`.
         gain: K_v per run and motor, (n, nv) [V/(N m)].
-        posture_qref: The posture task's q_ref, (n, nv) [rad]; (n, 0): no posture task.
-        posture_gains: Its K_p [N m/rad], K_d [N m s/rad], (2, n).
-        projector_rtol: :data:`bracemj.law.tasks.PROJECTOR_RTOL`.
+        posture: The posture task (:class:`PostureParams`); None: none.
         bias_gain: The hand task's g per run: 1 adds the bias h + g(q) + D q̇ to l, (n,) [-].
         joint_friction: The joints' dry friction F (``frictionloss``) per run, (n, nv) [N m]; None
             where every F is zero (the law's bias is then MuJoCo's alone).
@@ -87,9 +112,9 @@ class LawParams(NamedTuple):
         contact: The contact law's tangent rows (:class:`ContactParams`); None: every brace's law
             is "normal".
 
-    The two fields that may be None choose, by their type, what the law is compiled with
-    (:mod:`bracemj.law.compiled`): a case without dry friction or without the contact law
-    compiles neither.
+    The fields that may be None choose, by their type, what the law is compiled with
+    (:mod:`bracemj.law.compiled`): a case without curved tasks, a posture task, dry friction or
+    the contact law compiles none of their code.
     """
 
     w: np.ndarray
@@ -98,20 +123,14 @@ class LawParams(NamedTuple):
     reference: np.ndarray
     gains: np.ndarray
     circle: np.ndarray
-    curved_sites: np.ndarray
-    curved_geometry: np.ndarray
-    curved_target: np.ndarray
-    curved_gains: np.ndarray
-    curved_rows: int
+    curved: CurvedParams | None
     surfaces: np.ndarray
     force: np.ndarray
     sliding: bool
     stick_speed: np.ndarray
     rank_rtol: float
     gain: np.ndarray
-    posture_qref: np.ndarray
-    posture_gains: np.ndarray
-    projector_rtol: float
+    posture: PostureParams | None
     bias_gain: np.ndarray
     joint_friction: np.ndarray | None
     friction_speed: float
@@ -167,14 +186,6 @@ def law_params(*, tasks: Sequence, surfaces: Sequence[Surface], force_N: np.ndar
     w = np.vstack(weights)
     hand = linear[0]
     terms = [t.reference_terms() for t in linear]
-    curved = [t for t in tasks if isinstance(t, TangentialTask) and not t.linear]
-    first, sites, geometry = 0, [], []
-    for t in curved:
-        planar = t.plane_normal is not None
-        sites.append((t.site_index, int(planar), first))
-        geometry.append(np.concatenate([surface_row(t.surface), t.plane_normal if planar else np.zeros(3)]))
-        first += 1 if planar else 2
-    posture = [t for t in tasks if isinstance(t, PostureTask)]
     nv = voltage_gain_V_per_Nm.shape[1]
     friction = np.zeros((n, nv)) if joint_friction_Nm is None else np.asarray(joint_friction_Nm, dtype=float)
     return LawParams(
@@ -182,22 +193,41 @@ def law_params(*, tasks: Sequence, surfaces: Sequence[Surface], force_N: np.ndar
         reference=_c([np.hstack([t[j] for t in terms]) for j in range(5)]),
         gains=_c([_per_row([t.kp_N_per_m for t in linear], sizes), _per_row([t.kd_Ns_per_m for t in linear], sizes)]),
         circle=_c([hand.center_m, hand.radius_m[:, None] * hand.u, hand.radius_m[:, None] * hand.v]),
-        curved_sites=np.asarray(sites, dtype=np.int64).reshape(len(curved), 3),
-        curved_geometry=_c(np.reshape(geometry, (len(curved), GEOMETRY_SIZE + 3))),
-        curved_target=_c(np.stack([t.target_m for t in curved], axis=1) if curved else np.zeros((n, 0, 3))),
-        curved_gains=_c([np.stack([getattr(t, g) for t in curved], axis=1) if curved else np.zeros((n, 0))
-                         for g in ("kp_N_per_m", "kd_Ns_per_m")]),
-        curved_rows=first,
+        curved=_curved_params(tasks),
         surfaces=_c(np.reshape([surface_row(s) for s in surfaces], (len(surfaces), GEOMETRY_SIZE))),
         force=_c([force_N, friction_K]), sliding=bool(np.any(friction_K > 0.0)),
         stick_speed=_c(stick_speed_m_per_s), rank_rtol=RANK_RTOL, gain=_c(voltage_gain_V_per_Nm),
-        posture_qref=_c(posture[0].qref_rad if posture else np.zeros((n, 0))),
-        posture_gains=_c([posture[0].kp_Nm_per_rad, posture[0].kd_Nms_per_rad] if posture else np.zeros((2, n))),
-        projector_rtol=PROJECTOR_RTOL,
+        posture=_posture_params(tasks),
         bias_gain=_c(np.zeros(n) if hand.bias_gain is None else hand.bias_gain),
         joint_friction=_c(friction) if np.any(friction > 0.0) else None, friction_speed=FRICTION_SPEED_RAD_PER_S,
         contact=_contact_params(tasks, contact_tangents, force_N, friction_mu),
     )
+
+
+def _curved_params(tasks: Sequence) -> CurvedParams | None:
+    """The :class:`CurvedParams` of the tangential tasks on curved surfaces (None without any)."""
+    curved = [t for t in tasks if isinstance(t, TangentialTask) and not t.linear]
+    if not curved:
+        return None
+    first, sites, geometry = 0, [], []
+    for t in curved:
+        planar = t.plane_normal is not None
+        sites.append((t.site_index, int(planar), first))
+        geometry.append(np.concatenate([surface_row(t.surface), t.plane_normal if planar else np.zeros(3)]))
+        first += 1 if planar else 2
+    return CurvedParams(sites=np.asarray(sites, dtype=np.int64), geometry=_c(geometry),
+                        target=_c(np.stack([t.target_m for t in curved], axis=1)),
+                        gains=_c([np.stack([getattr(t, g) for t in curved], axis=1)
+                                  for g in ("kp_N_per_m", "kd_Ns_per_m")]), rows=first)
+
+
+def _posture_params(tasks: Sequence) -> PostureParams | None:
+    """The posture task's :class:`PostureParams` (None without one)."""
+    posture = [t for t in tasks if isinstance(t, PostureTask)]
+    if not posture:
+        return None
+    t = posture[0]
+    return PostureParams(qref=_c(t.qref_rad), gains=_c([t.kp_Nm_per_rad, t.kd_Nms_per_rad]), rtol=PROJECTOR_RTOL)
 
 
 def _contact_params(tasks: Sequence, contact_tangents: Sequence[np.ndarray], force_N: np.ndarray,
