@@ -4,8 +4,10 @@
 call does a stage of the law for every run of the batch, so the single run (n = 1), the
 batched engine and the viewer execute the same code, and a step of the single run costs a few
 kernel calls instead of some sixty numpy calls (each 0.3-1.5 us at n = 1, docs/benchmarks.md).
-Every array argument is C-contiguous float64 (int64 for ranks) so that each kernel is
-compiled once and then loaded from numba's on-disk cache.
+Every array argument is float64 (int64 for ranks and indices); the compiled law types the
+arrays it is bound with as of any layout (:func:`bracemj.law.compiled.bind`) and passes the
+ones it allocates as such where a kernel also takes bound ones (:func:`unspecialized`), so
+that each kernel is compiled once and then loaded from numba's on-disk cache.
 
 - :func:`task_terms`: the linear tasks' rows R = W J, their PD forces e, l = R^T e, the hand's
   target and error, and the sites' velocities J qdot;
