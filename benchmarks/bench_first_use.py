@@ -11,8 +11,8 @@ compiled kernels there, next to their sources), then, each in a fresh subprocess
 For each: wall time [s], the child's user + sys CPU time [s] (the fairer figure on a machine
 shared with other jobs), the load average before and after, and numba's compilations as its
 event API reports them (``numba.core.event``, kind ``"numba:compile"``): every compiled
-function and signature with its inclusive time [s] (a callee's compile happens inside its
-caller's), indented by depth, and per function the sum over its signatures.
+function and signature with its inclusive wall and CPU time [s] (a callee's compile happens
+inside its caller's), indented by depth, and per function the sums over its signatures.
 
     python benchmarks/bench_first_use.py [--case paper] [--force-law normal|contact] [--no-sweep]
 """
@@ -66,6 +66,9 @@ raise SystemExit(code)
 
 #: A signature longer than this is cut in the listing [characters].
 _SIG_CHARS = 90
+#: The sweep after the simulate: two runs of 1 s on the paper's grid axes (its engine, not its figures).
+_SWEEP = ("--loads", "0", "--centers-y", "0.3", "--braces", "0.35,0.4", "--forces", "10", "--duration", "1",
+          "--no-optimize", "--no-progress")
 
 
 def clear_cache(package: pathlib.Path) -> int:
@@ -103,10 +106,10 @@ def report(title: str, result: dict) -> None:
     print(f"wall {result['wall']:.1f} s, user+sys CPU {result['cpu']:.1f} s, load {result['load'][0]:.2f} -> "
           f"{result['load'][1]:.2f}, exit {result['code']}, numba compiling {top:.1f} s wall, {top_cpu:.1f} s CPU "
           f"({len(events)} compilations)")
-    if events:
-        print("  wall [s] CPU [s]  function(signature), a callee indented under its caller")
     if result["code"]:
         print(result["stderr"].strip())
+    if events:
+        print("  wall [s] CPU [s]  function(signature), a callee indented under its caller")
     for e in events:
         sig = e["sig"] if len(e["sig"]) <= _SIG_CHARS else e["sig"][:_SIG_CHARS] + "..."
         print(f"  {e['wall']:6.2f} {e['cpu']:6.2f}  {'  ' * e['depth']}{e['name'].removeprefix('bracemj.')}({sig})")
@@ -125,7 +128,8 @@ def main() -> None:
     parser.add_argument("--case", default="paper", help="the case to simulate (default: paper)")
     parser.add_argument("--force-law", choices=("normal", "contact"), default=None,
                         help="every brace's force law (default: the case's)")
-    parser.add_argument("--no-sweep", action="store_true", help="skip the sweep after the simulate")
+    parser.add_argument("--no-sweep", action="store_true",
+                        help="skip the sweep after the simulate (its grid takes the paper's case's axes)")
     args = parser.parse_args()
     package = pathlib.Path(bracemj.__file__).parent
     simulate = ["simulate", "--json", "--case", args.case]
@@ -139,9 +143,7 @@ def main() -> None:
     report("warm", run_child(simulate))
     if not args.no_sweep:
         with tempfile.TemporaryDirectory() as out:
-            sweep = ["sweep", "--case", args.case, "--loads", "0", "--centers-y", "0.3", "--braces", "0.35,0.4",
-                     "--forces", "10", "--duration", "1", "--no-optimize", "--no-progress", "--out", out]
-            report("sweep after the simulate", run_child(sweep))
+            report("sweep after the simulate", run_child(["sweep", "--case", args.case, *_SWEEP, "--out", out]))
 
 
 if __name__ == "__main__":
