@@ -17,6 +17,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.slow   # two cold compiles of the law (an empty numba cache)
+
 #: Binds each case named on the command line in turn and prints, after each, every compiled
 #: function of the law's modules with its number of signatures.
 _SCRIPT = """
