@@ -137,7 +137,6 @@ class LawParams(NamedTuple):
     contact: ContactParams | None
 
 
-
 def surface_row(surface: Surface) -> np.ndarray:
     """A surface as the law's geometry row (8,): code, point [m], direction [-], radius [m]."""
     row = np.zeros(GEOMETRY_SIZE)
