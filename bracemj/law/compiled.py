@@ -16,9 +16,18 @@ parameters (:class:`bracemj.law.params.LawParams`), in three calls: :func:`task_
    (:func:`bracemj.law.kernels.ld_solve`);
 7. the force law (Eqs. 17-19, 25; :func:`bracemj.law.kernels.force_law`), with the joints' dry
    friction as the law models it (:func:`bracemj.law.kernels.dry_friction`) in its bias where
-   the model file states any (``LawParams.dry``);
+   the model file states any (``LawParams.joint_friction``), or the contact law
+   (``LawParams.contact``: the tangential forces set too, :func:`_contact_torque`).
+
+The curved tasks, the posture task, the dry friction and the contact law are chosen by type:
+their fields of ``LawParams`` are None where a case has none, and numba drops a branch on
+``x is None`` of an argument x typed None before it types the rest, so the paper's case
+compiles none of their code (numba compiles a function once per signature; the
+specialization for None arguments holds only what the case uses). Both force laws call
+:func:`bracemj.law.kernels.force_law` with the same argument types
+(:func:`bracemj.law.kernels.unspecialized`): one compiled force law.
 8. the voltage: v = K_v tau, or under the contact law its current loop
-   (:func:`bracemj.law.contact.current_loop_voltage`).
+   (:func:`bracemj.law.contact.current_loop_voltage`; ``LawParams.current_loop``, None: v = K_v tau).
 
 Two compiled callers run them: :func:`bracemj.engine.kernels_step.control_step` gathers the state
 from MjData's arrays first and solves with ``qLD`` (the single run, the batched engine), and
@@ -38,7 +47,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from bracemj.law import contact, kernels
+from bracemj.law import kernels
+from bracemj.law.contact import current_loop_voltage
 
 _JIT = kernels._JIT
 
@@ -141,24 +151,26 @@ def law_outputs(*, n: int, nv: int, p: int) -> LawOut:
 
 
 @numba.njit(**_JIT)
-def task_torque(time_s, params, state, out):  # pragma: no cover - compiled
+def task_torque(time_s, params, state, out, curved, posture, contact):  # pragma: no cover - compiled
     """The law up to the mass solve: the tasks' torque l (n, nv) [N m] and J q̇ (n, S, 3) [m/s];
     for p > 0 the braces' normals (n, p, 3), curvature terms (n, p) [m/s^2] and J_c (n, p, nv)
-    [m/rad]; for p = 0 (the free arm) tau = l is written into ``out``."""
+    [m/rad], followed by the contact law's tangent rows; for p = 0 (the free arm) tau = l is
+    written into ``out``. ``curved``, ``posture`` and ``contact`` are those fields of ``params``
+    (None: compiled without)."""
     prm, s = params, state
     n, ns, nv = s.jac.shape[0], s.jac.shape[1], s.jac.shape[3]
     k, p = prm.w.shape[0], prm.surfaces.shape[0]
-    rows = np.empty((n, k + prm.curved_rows, nv))
+    rows = np.empty((n, k + (0 if curved is None else curved.rows), nv))
     e, l, rdot = np.empty((n, k)), np.empty((n, nv)), np.empty((n, ns, 3))
     kernels.task_terms(prm.w, prm.k_hand, s.jac, s.site_pos, s.qvel, time_s, prm.omega, prm.reference,
                        prm.gains, prm.circle, rows, e, l, out.target, out.err, rdot)
-    if prm.curved_rows:
-        kernels.curved_task_terms(prm.curved_sites, prm.curved_geometry, prm.curved_target, prm.curved_gains, s.jac,
-                                  s.site_pos, rdot, k, rows, l)
-    if prm.posture_qref.shape[1]:   # last: l + (I - R^+ R) raw over the rows of all the others
+    if curved is not None:
+        kernels.curved_task_terms(curved.sites, curved.geometry, curved.target, curved.gains, s.jac, s.site_pos, rdot,
+                                  k, rows, l)
+    if posture is not None:   # last: l + (I - R^+ R) raw over the rows of all the others
         projected = np.empty((n, nv))
-        kernels.posture_torque(prm.posture_qref, prm.posture_gains[0], prm.posture_gains[1], s.qpos, s.qvel, rows,
-                               prm.projector_rtol, projected)
+        kernels.posture_torque(posture.qref, posture.gains[0], posture.gains[1], s.qpos, s.qvel, rows, posture.rtol,
+                               projected)
         for r in range(n):
             for j in range(nv):
                 l[r, j] = l[r, j] + projected[r, j]
@@ -166,7 +178,8 @@ def task_torque(time_s, params, state, out):  # pragma: no cover - compiled
         if prm.bias_gain[r] != 0.0:
             for j in range(nv):
                 l[r, j] = l[r, j] + prm.bias_gain[r] * s.bias[r, j]
-    rows_c = p + prm.tangent_dirs.shape[0] if p else 0   # the contact law's tangent rows after the normal ones
+    m = 0 if contact is None else contact.tangent_dirs.shape[0]   # the contact law's tangent rows,
+    rows_c = p + m if p else 0                                    # after the normal ones
     nrm, curvature, jc = np.empty((n, rows_c, 3)), np.empty((n, rows_c)), np.empty((n, rows_c, nv))
     if p == 0:
         for r in range(n):
@@ -176,45 +189,47 @@ def task_torque(time_s, params, state, out):  # pragma: no cover - compiled
                 out.volt[r, j] = prm.gain[r, j] * l[r, j]
     else:
         _constraint_rows(prm.surfaces, s.site_pos, s.jac, rdot, nrm[:, :p], curvature[:, :p], jc[:, :p])
-        if rows_c > p:
-            kernels.tangent_rows(prm.tangent_dirs, prm.tangent_brace, s.jac, nrm, curvature, jc, p)
+        if contact is not None:
+            kernels.tangent_rows(contact.tangent_dirs, contact.tangent_brace, s.jac, nrm, curvature, jc, p)
     return l, rdot, nrm, curvature, jc
 
 
-@numba.njit(**{**_JIT, "inline": "always"})   # (a thin call: one level less for LLVM to re-optimize)
-def force_torque(params, state, l, rdot, nrm, curvature, jc, b, out):  # pragma: no cover - compiled
+@numba.njit(**_JIT)
+def force_torque(params, state, l, rdot, nrm, curvature, jc, b, out, friction, contact,  # pragma: no cover
+                 current_loop):
     """The force law (:func:`bracemj.law.kernels.force_law`) after the mass solve, ``b`` = J_c M^-1
-    of all the rows of ``jc`` (``out.b`` itself under the normal law)."""
+    of all the rows of ``jc`` (``out.b`` itself under the normal law); ``friction`` and
+    ``contact`` and ``current_loop`` are ``params.joint_friction``, ``params.contact`` and
+    ``params.current_loop`` (None: compiled without)."""
     prm = params
     p = out.b.shape[1]
-    rows = jc.shape[1]
     bias = state.bias
-    comp = np.zeros((0, 0))
-    if prm.dry:   # the law's model of the joints' dry friction in its bias (kernels.dry_friction)
+    if friction is not None:   # the law's model of the joints' dry friction in its bias (kernels.dry_friction)
         comp = np.empty(bias.shape)
-        kernels.dry_friction(state.qvel, prm.joint_friction, prm.friction_speed, comp)
+        kernels.dry_friction(state.qvel, friction, prm.friction_speed, comp)
         bias = bias + comp
-    if rows == p:
+    if contact is None:
         kernels.force_law(b, jc, 0, l, bias, state.jdot_qvel[:, 1:], nrm, curvature, prm.force[0], prm.force[1],
                           prm.sliding, prm.stick_speed, rdot, state.jac, prm.rank_rtol, prm.gain, out.tau, out.volt,
                           out.a, out.big_a, out.rank)
     else:
-        _contact_torque(prm, state, l, rdot, nrm, curvature, jc, b, bias, out)
-    if prm.dry:   # a restored to the physical one (Eq. 1's prediction adds the friction MuJoCo applied)
+        _contact_torque(prm, contact, state, l, rdot, nrm, curvature, jc, b, bias, out)
+    if friction is not None:   # a restored to the physical one (Eq. 1's prediction adds the friction MuJoCo applied)
         n, nv = out.b.shape[0], out.b.shape[2]
         for r in range(n):
             for i in range(p):
                 for j in range(nv):
                     out.a[r, i] -= out.b[r, i, j] * comp[r, j]
-    if prm.current_loop.shape[2]:   # the contact law's voltage stage
-        contact.current_loop_voltage(prm.current_loop, state.qvel, state.current, out.tau, out.volt)
+    if current_loop is not None:   # the contact law's voltage stage
+        current_loop_voltage(current_loop, state.qvel, state.current, out.tau, out.volt)
 
 
 @numba.njit(**_JIT)
-def _contact_torque(prm, state, l, rdot, nrm, curvature, jc, b, bias, out):  # pragma: no cover - compiled
-    """The contact law: Eq. 25 on the normal and tangent rows, the normal forces at f_nd and the
-    tangential ones at :func:`bracemj.law.kernels.contact_targets`; B, a, A of the normal rows
-    out, the tangent rows eliminated (:func:`bracemj.law.kernels.normal_schur`)."""
+def _contact_torque(prm, contact, state, l, rdot, nrm, curvature, jc, b, bias, out):  # pragma: no cover - compiled
+    """The contact law (``contact``: :class:`bracemj.law.params.ContactParams`): Eq. 25 on the
+    normal and tangent rows, the normal forces at f_nd and the tangential ones at
+    :func:`bracemj.law.kernels.contact_targets`, no sliding friction (the contact sticks); B, a,
+    A of the normal rows out, the tangent rows eliminated (:func:`bracemj.law.kernels.normal_schur`)."""
     n, rows, nv = b.shape
     p = out.b.shape[1]
     force = np.empty((n, rows))
@@ -222,18 +237,20 @@ def _contact_torque(prm, state, l, rdot, nrm, curvature, jc, b, bias, out):  # p
     row_jac = np.empty((n, 1 + rows, 3, nv))   # each row's site Jacobian (the rank's scale)
     for r in range(n):
         for q in range(rows):
-            site = 1 + (q if q < p else prm.tangent_brace[q - p])
+            site = 1 + (q if q < p else contact.tangent_brace[q - p])
             for c in range(3):
                 jdot[r, q, c] = state.jdot_qvel[r, site, c]
                 for j in range(nv):
                     row_jac[r, 1 + q, c, j] = state.jac[r, site, c, j]
         for i in range(p):
             force[r, i] = prm.force[0, r, i]
-    kernels.contact_targets(prm.tangent_dirs, prm.tangent_brace, prm.tangent_target, prm.tangent_gains,
-                            prm.cone_limit, state.site_pos, rdot, force, p)
+    kernels.contact_targets(contact.tangent_dirs, contact.tangent_brace, contact.tangent_target,
+                            contact.tangent_gains, contact.cone_limit, state.site_pos, rdot, force, p)
     a, big_a, rank = np.empty((n, rows)), np.empty((n, rows, rows)), np.empty(n, dtype=np.int64)
-    kernels.force_law(b, jc, 0, l, bias, jdot, nrm, curvature, force, np.zeros((n, rows)), False,
-                      np.zeros(rows), rdot, row_jac, prm.rank_rtol, prm.gain, out.tau, out.volt, a, big_a, rank)
+    g = kernels.unspecialized   # the normal law's argument types (one compiled force_law)
+    kernels.force_law(b, jc, 0, l, bias, g(jdot), nrm, curvature, g(force), g(np.zeros((n, rows))), g(False),
+                      g(np.zeros(rows)), rdot, g(row_jac), prm.rank_rtol, prm.gain, out.tau, out.volt, g(a), g(big_a),
+                      g(rank))
     kernels.normal_schur(b, a, big_a, p, out.b, out.a, out.big_a)
     for r in range(n):
         out.rank[r] = rank[r] - (rows - p)
@@ -260,7 +277,7 @@ def _constraint_rows(surfaces, site_pos, jac, rdot, nrm, curvature, jc):  # prag
 def law_before_mass(time_s, params, state, out):  # pragma: no cover - compiled
     """:func:`task_torque` as an entry point (:func:`bind`), for a state gathered in Python whose
     caller applies M^-1 itself."""
-    return task_torque(time_s, params, state, out)
+    return task_torque(time_s, params, state, out, params.curved, params.posture, params.contact)
 
 
 @numba.njit(**_JIT)
@@ -268,4 +285,5 @@ def law_after_mass(params, state, terms, b, out):  # pragma: no cover - compiled
     """:func:`force_torque` as an entry point, ``terms`` those :func:`law_before_mass` returned and
     ``b`` = J_c M^-1 of their J_c."""
     l, rdot, nrm, curvature, jc = terms
-    force_torque(params, state, l, rdot, nrm, curvature, jc, b, out)
+    force_torque(params, state, l, rdot, nrm, curvature, jc, b, out, params.joint_friction, params.contact,
+                 params.current_loop)

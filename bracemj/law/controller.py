@@ -221,7 +221,7 @@ class PaperController:
     @property
     def task_rows(self) -> int:
         """Number of the tasks' rows R (the linear tasks' and the curved tangential tasks')."""
-        return self.params.w.shape[0] + self.params.curved_rows
+        return self.params.w.shape[0] + (0 if self.params.curved is None else self.params.curved.rows)
 
     @property
     def p(self) -> int:
@@ -238,7 +238,7 @@ class PaperController:
         n, nv = state.qvel.shape
         p = self.p
         c = _contiguous
-        if self.params.current_loop.shape[2] and state.current_A is None:
+        if self.params.current_loop is not None and state.current_A is None:
             raise CaseError("the contact law's current loop needs the motors' currents (State.current_A)")
         current = _NO_CURRENT if state.current_A is None else c(state.current_A)
         law_state = LawState(c(state.qpos), c(state.qvel), c(state.bias), c(state.site_pos_m), c(state.site_jac),

@@ -4,8 +4,10 @@
 call does a stage of the law for every run of the batch, so the single run (n = 1), the
 batched engine and the viewer execute the same code, and a step of the single run costs a few
 kernel calls instead of some sixty numpy calls (each 0.3-1.5 us at n = 1, docs/benchmarks.md).
-Every array argument is C-contiguous float64 (int64 for ranks) so that each kernel is
-compiled once and then loaded from numba's on-disk cache.
+Every array argument is float64 (int64 for ranks and indices); the compiled law types the
+arrays it is bound with as of any layout (:func:`bracemj.law.compiled.bind`) and passes the
+ones it allocates as such where a kernel also takes bound ones (:func:`unspecialized`), so
+that each kernel is compiled once and then loaded from numba's on-disk cache.
 
 - :func:`task_terms`: the linear tasks' rows R = W J, their PD forces e, l = R^T e, the hand's
   target and error, and the sites' velocities J qdot;
@@ -24,10 +26,28 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numba.core import types
+from numba.core.imputils import impl_ret_borrowed
+from numba.extending import intrinsic
 
 #: Compiled once and cached on disk; float division by zero gives inf/NaN as in numpy (a
 #: brace whose B row vanishes is caught by the rank, not by an exception).
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+
+
+@intrinsic
+def unspecialized(typingctx, x):  # pragma: no cover - compiled
+    """``x`` itself, typed as the arguments the law is bound with: an array as one of any layout
+    ('A', as :func:`bracemj.law.compiled.bind` types MjData's and a ``Batch``'s arrays), a
+    literal as its plain type. A kernel called with an array the law allocated (layout 'C') or
+    a constant is otherwise compiled once more for those types."""
+    typ = x.copy(layout="A") if isinstance(x, types.Array) else types.unliteral(x)
+
+    def codegen(context, builder, signature, args):
+        value = context.cast(builder, args[0], signature.args[0], signature.return_type)
+        return impl_ret_borrowed(context, builder, signature.return_type, value)
+
+    return typ(x), codegen
 
 
 @numba.njit(**_JIT)

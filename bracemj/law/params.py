@@ -35,6 +35,57 @@ FRICTION_SPEED_RAD_PER_S = 0.05
 CONTACT_CONE_SHARE = 0.8
 
 
+class CurvedParams(NamedTuple):
+    """The m tangential tasks on curved surfaces (rows that follow the site), for n runs.
+
+    Attributes:
+        sites: Per task: its site, 1 if planar (one tangent in the arm's plane) else 0 (two
+            tangents), its first row among the curved tasks' rows, (m, 3).
+        geometry: Per task: its surface's geometry row and the plane normal w, (m, 11).
+        target: r_t, (n, m, 3) [m].
+        gains: K_p, K_d, (2, n, m) [N/m; N s/m].
+        rows: Rows of the curved tasks in all.
+    """
+
+    sites: np.ndarray
+    geometry: np.ndarray
+    target: np.ndarray
+    gains: np.ndarray
+    rows: int
+
+
+class PostureParams(NamedTuple):
+    """The posture task (last: it acts in the other tasks' null space), for n runs.
+
+    Attributes:
+        qref: q_ref, (n, nv) [rad].
+        gains: K_p [N m/rad], K_d [N m s/rad], (2, n).
+        rtol: The projection's rank threshold, :data:`bracemj.law.tasks.PROJECTOR_RTOL`.
+    """
+
+    qref: np.ndarray
+    gains: np.ndarray
+    rtol: float
+
+
+class ContactParams(NamedTuple):
+    """The contact law's m tangent rows, for n runs.
+
+    Attributes:
+        tangent_dirs: World directions u_t, (m, 3) [-] (:func:`bracemj.law.contact.contact_tangents`).
+        tangent_brace: The brace of each, (m,).
+        tangent_target: u^T r_t of its brace's target, (n, m) [m].
+        tangent_gains: K_p, K_d of its brace's tangential task, (2, n, m) [N/m; N s/m].
+        cone_limit: Per brace, :data:`CONTACT_CONE_SHARE` mu f_nd, (n, p) [N].
+    """
+
+    tangent_dirs: np.ndarray
+    tangent_brace: np.ndarray
+    tangent_target: np.ndarray
+    tangent_gains: np.ndarray
+    cone_limit: np.ndarray
+
+
 class LawParams(NamedTuple):
     """Everything the law needs besides the state, for n runs (S sites: the hand, then the braces).
 
@@ -46,34 +97,26 @@ class LawParams(NamedTuple):
             [m] and rdot_d = cos(wt) VV - sin(wt) VU [m/s], (5, n, k).
         gains: K_p, K_d per linear row, (2, n, k) [N/m; N s/m].
         circle: The hand's circle c, rho u, rho v, (3, n, 3) [m].
-        curved_sites: Per tangential task on a curved surface: its site, 1 if planar (one
-            tangent in the arm's plane) else 0 (two tangents), its first row among the curved
-            tasks' rows, (m, 3).
-        curved_geometry: Per such task: its surface's geometry row and the plane normal w, (m, 11).
-        curved_target: r_t, (n, m, 3) [m].
-        curved_gains: K_p, K_d, (2, n, m) [N/m; N s/m].
-        curved_rows: Rows of the curved tasks in all.
+        curved: The tangential tasks on curved surfaces (:class:`CurvedParams`); None: none.
         surfaces: The p braces' surfaces under force control, geometry rows, (p, 8).
         force: f_nd and K of Eq. 19 per run and brace, (2, n, p) [N; -].
         sliding: Whether any K is non-zero (else J_t is not formed).
         stick_speed: Per brace, (p,) [m/s].
         rank_rtol: :data:`RANK_RTOL`.
         gain: K_v per run and motor, (n, nv) [V/(N m)].
-        posture_qref: The posture task's q_ref, (n, nv) [rad]; (n, 0): no posture task.
-        posture_gains: Its K_p [N m/rad], K_d [N m s/rad], (2, n).
-        projector_rtol: :data:`bracemj.law.tasks.PROJECTOR_RTOL`.
+        posture: The posture task (:class:`PostureParams`); None: none.
         bias_gain: The hand task's g per run: 1 adds the bias h + g(q) + D q̇ to l, (n,) [-].
-        joint_friction: The joints' dry friction F (``frictionloss``) per run, (n, nv) [N m].
-        dry: Whether any F is non-zero (else the law's bias is MuJoCo's alone).
+        joint_friction: The joints' dry friction F (``frictionloss``) per run, (n, nv) [N m]; None
+            where every F is zero (the law's bias is then MuJoCo's alone).
         friction_speed: v_s of the dry-friction model, :data:`FRICTION_SPEED_RAD_PER_S` [rad/s].
-        tangent_dirs: The contact law's m tangent rows, world directions, (m, 3) [-]
-            (:func:`bracemj.law.contact.contact_tangents`); (0, 3): every brace's law is "normal".
-        tangent_brace: The brace of each, (m,).
-        tangent_target: u^T r_t of its brace's target, (n, m) [m].
-        tangent_gains: K_p, K_d of its brace's tangential task, (2, n, m) [N/m; N s/m].
-        cone_limit: Per brace, :data:`CONTACT_CONE_SHARE` mu f_nd, (n, p) [N].
+        contact: The contact law's tangent rows (:class:`ContactParams`); None: every brace's law
+            is "normal".
         current_loop: The contact law's current loop per run and motor, (3, n, nv)
-            (:func:`bracemj.law.contact.current_loop_gains`); (3, n, 0): v = K_v tau.
+            (:func:`bracemj.law.contact.current_loop_gains`); None: v = K_v tau.
+
+    The fields that may be None choose, by their type, what the law is compiled with
+    (:mod:`bracemj.law.compiled`): a case without curved tasks, a posture task, dry friction or
+    the contact law compiles none of their code.
     """
 
     w: np.ndarray
@@ -82,30 +125,19 @@ class LawParams(NamedTuple):
     reference: np.ndarray
     gains: np.ndarray
     circle: np.ndarray
-    curved_sites: np.ndarray
-    curved_geometry: np.ndarray
-    curved_target: np.ndarray
-    curved_gains: np.ndarray
-    curved_rows: int
+    curved: CurvedParams | None
     surfaces: np.ndarray
     force: np.ndarray
     sliding: bool
     stick_speed: np.ndarray
     rank_rtol: float
     gain: np.ndarray
-    posture_qref: np.ndarray
-    posture_gains: np.ndarray
-    projector_rtol: float
+    posture: PostureParams | None
     bias_gain: np.ndarray
-    joint_friction: np.ndarray
-    dry: bool
+    joint_friction: np.ndarray | None
     friction_speed: float
-    tangent_dirs: np.ndarray
-    tangent_brace: np.ndarray
-    tangent_target: np.ndarray
-    tangent_gains: np.ndarray
-    cone_limit: np.ndarray
-    current_loop: np.ndarray
+    contact: ContactParams | None
+    current_loop: np.ndarray | None
 
 
 def surface_row(surface: Surface) -> np.ndarray:
@@ -157,14 +189,6 @@ def law_params(*, tasks: Sequence, surfaces: Sequence[Surface], force_N: np.ndar
     w = np.vstack(weights)
     hand = linear[0]
     terms = [t.reference_terms() for t in linear]
-    curved = [t for t in tasks if isinstance(t, TangentialTask) and not t.linear]
-    first, sites, geometry = 0, [], []
-    for t in curved:
-        planar = t.plane_normal is not None
-        sites.append((t.site_index, int(planar), first))
-        geometry.append(np.concatenate([surface_row(t.surface), t.plane_normal if planar else np.zeros(3)]))
-        first += 1 if planar else 2
-    posture = [t for t in tasks if isinstance(t, PostureTask)]
     nv = voltage_gain_V_per_Nm.shape[1]
     friction = np.zeros((n, nv)) if joint_friction_Nm is None else np.asarray(joint_friction_Nm, dtype=float)
     return LawParams(
@@ -172,33 +196,51 @@ def law_params(*, tasks: Sequence, surfaces: Sequence[Surface], force_N: np.ndar
         reference=_c([np.hstack([t[j] for t in terms]) for j in range(5)]),
         gains=_c([_per_row([t.kp_N_per_m for t in linear], sizes), _per_row([t.kd_Ns_per_m for t in linear], sizes)]),
         circle=_c([hand.center_m, hand.radius_m[:, None] * hand.u, hand.radius_m[:, None] * hand.v]),
-        curved_sites=np.asarray(sites, dtype=np.int64).reshape(len(curved), 3),
-        curved_geometry=_c(np.reshape(geometry, (len(curved), GEOMETRY_SIZE + 3))),
-        curved_target=_c(np.stack([t.target_m for t in curved], axis=1) if curved else np.zeros((n, 0, 3))),
-        curved_gains=_c([np.stack([getattr(t, g) for t in curved], axis=1) if curved else np.zeros((n, 0))
-                         for g in ("kp_N_per_m", "kd_Ns_per_m")]),
-        curved_rows=first,
+        curved=_curved_params(tasks),
         surfaces=_c(np.reshape([surface_row(s) for s in surfaces], (len(surfaces), GEOMETRY_SIZE))),
         force=_c([force_N, friction_K]), sliding=bool(np.any(friction_K > 0.0)),
         stick_speed=_c(stick_speed_m_per_s), rank_rtol=RANK_RTOL, gain=_c(voltage_gain_V_per_Nm),
-        posture_qref=_c(posture[0].qref_rad if posture else np.zeros((n, 0))),
-        posture_gains=_c([posture[0].kp_Nm_per_rad, posture[0].kd_Nms_per_rad] if posture else np.zeros((2, n))),
-        projector_rtol=PROJECTOR_RTOL,
+        posture=_posture_params(tasks),
         bias_gain=_c(np.zeros(n) if hand.bias_gain is None else hand.bias_gain),
-        joint_friction=_c(friction), dry=bool(np.any(friction > 0.0)), friction_speed=FRICTION_SPEED_RAD_PER_S,
-        **_contact_params(tasks, contact_tangents, force_N, friction_mu),
-        current_loop=_c(np.zeros((3, n, 0)) if current_loop is None else current_loop),
+        joint_friction=_c(friction) if np.any(friction > 0.0) else None, friction_speed=FRICTION_SPEED_RAD_PER_S,
+        contact=_contact_params(tasks, contact_tangents, force_N, friction_mu),
+        current_loop=None if current_loop is None else _c(current_loop),
     )
 
 
+def _curved_params(tasks: Sequence) -> CurvedParams | None:
+    """The :class:`CurvedParams` of the tangential tasks on curved surfaces (None without any)."""
+    curved = [t for t in tasks if isinstance(t, TangentialTask) and not t.linear]
+    if not curved:
+        return None
+    first, sites, geometry = 0, [], []
+    for t in curved:
+        planar = t.plane_normal is not None
+        sites.append((t.site_index, int(planar), first))
+        geometry.append(np.concatenate([surface_row(t.surface), t.plane_normal if planar else np.zeros(3)]))
+        first += 1 if planar else 2
+    return CurvedParams(sites=np.asarray(sites, dtype=np.int64), geometry=_c(geometry),
+                        target=_c(np.stack([t.target_m for t in curved], axis=1)),
+                        gains=_c([np.stack([getattr(t, g) for t in curved], axis=1)
+                                  for g in ("kp_N_per_m", "kd_Ns_per_m")]), rows=first)
+
+
+def _posture_params(tasks: Sequence) -> PostureParams | None:
+    """The posture task's :class:`PostureParams` (None without one)."""
+    posture = [t for t in tasks if isinstance(t, PostureTask)]
+    if not posture:
+        return None
+    t = posture[0]
+    return PostureParams(qref=_c(t.qref_rad), gains=_c([t.kp_Nm_per_rad, t.kd_Nms_per_rad]), rtol=PROJECTOR_RTOL)
+
+
 def _contact_params(tasks: Sequence, contact_tangents: Sequence[np.ndarray], force_N: np.ndarray,
-                    friction_mu: np.ndarray | None) -> dict[str, np.ndarray]:
-    """The contact law's fields of :class:`LawParams` (none with every brace's law "normal")."""
-    n, p = force_N.shape
+                    friction_mu: np.ndarray | None) -> ContactParams | None:
+    """The contact law's :class:`ContactParams` (None with every brace's law "normal")."""
+    p = force_N.shape[1]
     rows = [(i, u) for i, dirs in enumerate(contact_tangents[:p]) for u in dirs]
     if not rows:
-        return dict(tangent_dirs=np.zeros((0, 3)), tangent_brace=np.zeros(0, dtype=np.int64),
-                    tangent_target=np.zeros((n, 0)), tangent_gains=np.zeros((2, n, 0)), cone_limit=np.zeros((n, p)))
+        return None
     by_site = {t.site_index: t for t in tasks if isinstance(t, TangentialTask)}
     target, kp, kd = [], [], []
     for i, u in rows:
@@ -206,7 +248,8 @@ def _contact_params(tasks: Sequence, contact_tangents: Sequence[np.ndarray], for
         target.append(task.target_m @ u)
         kp.append(task.kp_N_per_m)
         kd.append(task.kd_Ns_per_m)
-    return dict(tangent_dirs=_c([u for _, u in rows]), tangent_brace=np.asarray([i for i, _ in rows], dtype=np.int64),
-                tangent_target=_c(np.stack(target, axis=1)), tangent_gains=_c([np.stack(kp, axis=1),
-                                                                              np.stack(kd, axis=1)]),
-                cone_limit=_c(CONTACT_CONE_SHARE * friction_mu * force_N))
+    return ContactParams(tangent_dirs=_c([u for _, u in rows]),
+                         tangent_brace=np.asarray([i for i, _ in rows], dtype=np.int64),
+                         tangent_target=_c(np.stack(target, axis=1)),
+                         tangent_gains=_c([np.stack(kp, axis=1), np.stack(kd, axis=1)]),
+                         cone_limit=_c(CONTACT_CONE_SHARE * friction_mu * force_N))
