@@ -46,7 +46,7 @@ from mujoco import batch as mjbatch
 from bracemj.core import compat
 from bracemj.core.case import Case, resolve_mjcf
 from bracemj.core.model import Arm, build_model
-from bracemj.engine import kernels_step
+from bracemj.engine import block
 from bracemj.engine.loop import CHECK_EVERY_STEPS
 from bracemj.engine.state import (
     batch_arrays,
@@ -60,7 +60,7 @@ from bracemj.engine.state import (
 from bracemj.engine.summary import RunningSummary, RunSummary, motor_constants, tangential_drift
 from bracemj.errors import CaseError
 from bracemj.law.build import brace_site_ids, initial_qpos, make_controller
-from bracemj.law.compiled import bind, law_outputs
+from bracemj.law.compiled import law_outputs
 from bracemj.law.controller import PaperController, State
 
 #: Steps per block of on-the-fly reduction (the block's records, some 4 x block x n x nv
@@ -243,7 +243,7 @@ class BatchEngine:
             gathered = gathered_buffers(n=len(g.sims), nq=nq, nv=self.nv, sites=ns)
             law_out = law_outputs(n=len(g.sims), nv=self.nv, p=self.p)
             args = (layout, batch_arrays(g.fields), ctl.params, gathered, law_out)
-            out.append((g, bind(kernels_step.control_step, 0.0, *args), args, gathered, law_out))
+            out.append((g, block.bind_control(*args), args, gathered, law_out))
         return out
 
     @staticmethod

@@ -10,7 +10,12 @@ differs only in its probes. A probe is any object with some of the hooks
 ``after_block(k0, n)`` after the block of steps k0 .. k0 + n - 1 (the driver's check done)
 =====================  ======================================================================
 
-called in the order the probes are given. The driver checks MuJoCo's warning counters
+called in the order the probes are given. Where the only per-step probe is a recorder that
+hands over its buffers (``block_record``, a :class:`~bracemj.engine.block.BlockRecord`, with
+``begin()`` giving the row of the next step and ``took(steps)``) and the loop's steps compile
+(:func:`bracemj.engine.block.applies`), a block is one compiled call
+(:class:`~bracemj.engine.block.CompiledBlock`) with the same steps, records, checks and errors.
+The driver checks MuJoCo's warning counters
 (:meth:`~bracemj.engine.loop.ClosedLoop.check`) every :data:`~bracemj.engine.loop.CHECK_EVERY_STEPS`
 steps and at the end of every block, for every user; a probe that finds the state non-finite
 raises :class:`~bracemj.errors.SimulationDiverged` itself. A probe stops a run early by raising
@@ -25,6 +30,7 @@ from collections.abc import Iterator, Sequence
 from typing import Any
 
 from bracemj.core import compat
+from bracemj.engine import block
 from bracemj.engine.loop import CHECK_EVERY_STEPS, ClosedLoop
 
 #: Steps per block when the caller names none (a block's buffers are all a recording probe
@@ -61,6 +67,7 @@ class Driver:
         self._h = loop.case.timestep_s
         self._before, self._after, self._block = ([getattr(p, name) for p in probes if hasattr(p, name)]
                                                   for name in _HOOKS)
+        self._recorder, self._compiled = _compiled_block(loop, probes)
 
     def advance(self, count: int) -> int:
         """Step ``count`` times as one block (fewer if a probe stops the run); return the steps taken.
@@ -70,6 +77,8 @@ class Driver:
                 block's end), or a probe found the state non-finite.
             ControllabilityLost: rank(B) fell below p.
         """
+        if self._compiled is not None:
+            return self._advance_compiled(count)
         loop, h, messages = self.loop, self._h, self._messages
         before, after, step = self._before, self._after, loop.step
         k0 = k = self.k
@@ -86,9 +95,24 @@ class Driver:
         except StopRun:
             k += 1
             self.stopped = True
+        return self._end_block(k0, k)
+
+    def _advance_compiled(self, count: int) -> int:
+        """:meth:`advance` as one compiled call (:class:`~bracemj.engine.block.CompiledBlock`)."""
+        k0, rec = self.k, self._recorder
+        result = self._compiled.run(k0=k0, i0=rec.begin(), count=count)
+        rec.took(result.steps)
+        self.loop.took_steps(result)   # (raises ControllabilityLost where the Python path does)
+        k = k0 + result.steps
+        if result.warned:
+            self.loop.check(self._messages, time_s=k * self._h)
+        return self._end_block(k0, k)
+
+    def _end_block(self, k0: int, k: int) -> int:
+        """The block k0 .. k - 1 taken: the check at its end and the probes' ``after_block``."""
         self.k = k
         if k > k0:
-            loop.check(messages, time_s=k * h)
+            self.loop.check(self._messages, time_s=k * self._h)
             try:
                 for hook in self._block:
                     hook(k0, k - k0)
@@ -100,6 +124,18 @@ class Driver:
         """The loop back to its initial state and the step count to 0."""
         self.loop.reset()
         self.k = 0
+
+
+def _compiled_block(loop: ClosedLoop, probes: Sequence[Any]) -> tuple[Any, block.CompiledBlock | None]:
+    """The recorder among ``probes`` and the compiled block stepping for it, where it applies
+    (the module docstring); else (None, None)."""
+    recorders = [p for p in probes if hasattr(p, "block_record")]
+    per_step = [p for p in probes if hasattr(p, "before_step") or hasattr(p, "after_step")]
+    if len(recorders) != 1 or per_step != recorders or hasattr(recorders[0], "before_step") \
+            or not block.applies(loop):
+        return None, None
+    rec = recorders[0]
+    return rec, block.CompiledBlock(loop, record=rec.block_record, check_every=CHECK_EVERY_STEPS)
 
 
 @contextlib.contextmanager

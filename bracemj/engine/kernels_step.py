@@ -24,7 +24,7 @@ from bracemj.law.compiled import LawState, force_torque, task_torque
 _JIT = kernels._JIT
 
 
-@numba.njit(**_JIT)
+@numba.njit(**{**_JIT, "inline": "always"})   # (into its one entry point, bracemj.engine.block.run_block)
 def control_step(time_s, layout, data, params, gathered, out):  # pragma: no cover - compiled
     """The state of every run gathered from ``data``, the law at it, ``ctrl`` set where rank(B) = p.
 

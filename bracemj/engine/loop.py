@@ -32,13 +32,13 @@ import numpy as np
 from bracemj.core import compat
 from bracemj.core.case import Case
 from bracemj.core.model import Arm
-from bracemj.engine import kernels_step
+from bracemj.engine import block
 from bracemj.engine.measured import MeasuredSide
 from bracemj.engine.observer import ForceObserver
 from bracemj.engine.state import GatheredState, data_arrays, state_layout
 from bracemj.errors import CaseError, ControllabilityLost, ModelError, SimulationDiverged
 from bracemj.law.build import brace_site_ids, initial_data, make_controller
-from bracemj.law.compiled import LawOut, bind
+from bracemj.law.compiled import LawOut
 from bracemj.law.controller import Command, PaperController, State, eq1_normal_force
 
 #: The trailing "Time = 0.0200." of MuJoCo's warning texts.
@@ -118,6 +118,33 @@ class ClosedLoop:
             self._last_state = State(self._time_s, g.qpos, g.qvel, g.bias, g.site_pos, g.jac, g.jdot_qvel[:, 1:])
         return self._last_state
 
+    @property
+    def compiled_step(self) -> tuple | None:
+        """The arguments of :func:`bracemj.engine.kernels_step.control_step` where the law runs
+        compiled on the plant's own data (the ideal robot), bound once; None otherwise (a robot
+        that is not its model, another law, ball or free joints)."""
+        return self._fused if self.measured is None else None
+
+    @property
+    def warning_baseline(self) -> np.ndarray:
+        """MuJoCo's warning counts at the last :meth:`check` (or reset) that passed."""
+        return self._warnings
+
+    def took_steps(self, result) -> None:
+        """After steps taken outside :meth:`step` by a compiled block
+        (:class:`bracemj.engine.block.BlockResult`): the command and its time are the last step's,
+        as :meth:`control` leaves them.
+
+        Raises:
+            ControllabilityLost: The block ended at a step whose B lost its rank.
+        """
+        if result.time_s == result.time_s:   # (the law ran at least once: not NaN)
+            self._time_s, self._last_state = result.time_s, None
+        if result.steps:
+            self.command = self._fused_command
+        if result.lost:
+            self._lost(self._fused_command)
+
     def record_dtype(self) -> np.dtype:
         """The structured row of :attr:`record` for the current controller (p braces under control)."""
         m, p = self.arm.model, self.controller.p
@@ -152,7 +179,7 @@ class ClosedLoop:
                                        np.zeros((1, ns, 3)))
         out = LawOut(r["torque"], r["voltage"], r["target"], r["err"], r["B"], r["a"], r["A"], r["rank"])
         self._fused = (self._layout, self._data_arrays, ctl.params, self._gathered, out)
-        self._step_law = bind(kernels_step.control_step, float(self.data.time), *self._fused)
+        self._step_law = block.bind_control(*self._fused)
 
     def _solve(self, rows: np.ndarray) -> np.ndarray:
         """M^-1 applied to rows (1, k, nv) with MuJoCo's factorization of the current state."""

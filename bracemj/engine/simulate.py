@@ -20,6 +20,7 @@ from bracemj.core import compat
 from bracemj.core.case import SETTLE_TIME_S, Case, paper_case
 from bracemj.core.model import Arm, build_model, check_arm
 from bracemj.engine import driver
+from bracemj.engine.block import BlockRecord
 from bracemj.engine.driver import BLOCK_STEPS
 from bracemj.engine.loop import ClosedLoop
 from bracemj.engine.summary import RunningSummary, RunSummary, motor_constants, tangential_drift
@@ -95,19 +96,31 @@ class StepRows:
         self._cur, self._sens, self._applied = self.rec["cur"], self.extra["sens"], self.extra["applied"]
         self._i = 0
         self._carry = 0   # steps of the last block: its current after them is the next block's row 0
+        #: The same buffers for a compiled block of steps (:mod:`bracemj.engine.block`).
+        self.block_record = BlockRecord(*(rows[name] for name in ("q", "qvel", "sites", "torque", "voltage", "target",
+                                                                  "err", "rank", "a", "B", "A")),
+                                        self._cur[:, 0], self._sens, self._applied)
+
+    def begin(self) -> int:
+        """The buffers' row of the next step (at a block's first step, the current carried into row 0)."""
+        if self._i == 0 and self._carry:
+            self._cur[0] = self._cur[self._carry]
+        return self._i
+
+    def took(self, steps: int) -> None:
+        """``steps`` more steps recorded (from the row :meth:`begin` gave)."""
+        self._i += steps
 
     def after_step(self, k: int) -> None:
-        i, d, cur = self._i, self._data, self._cur
-        if i == 0 and self._carry:
-            cur[0] = cur[self._carry]
+        i, d = self.begin(), self._data
         self.rows[i] = self._row
-        cur[i + 1] = d.act
+        self._cur[i + 1] = d.act
         if self._braced:
             self._sens[i] = d.sensordata
             self._applied[i] = d.qfrc_actuator
             if self._joint_side:   # Eq. 1's applied torque: the motors' and the joint-side rows' (compat)
                 self._applied[i] += compat.joint_side_force(self._model, d, self._q_j)
-        self._i = i + 1
+        self.took(1)
 
     def after_block(self, k0: int, count: int) -> None:
         self._i, self._carry = 0, count

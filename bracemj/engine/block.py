@@ -1,0 +1,232 @@
+"""A block of the ideal single run's steps in one compiled call (numba): per step ``mj_step1``,
+the law (:func:`bracemj.engine.kernels_step.control_step`), ``mj_step2`` and the step's record.
+
+The run driver (:class:`bracemj.engine.driver.Driver`) takes this path for a
+:class:`~bracemj.engine.loop.ClosedLoop` whose law reads the plant's own data and runs compiled
+(no ``[plant]``/``[model]``/``[sensors]``, not robust) when its only per-step probe is a recorder
+that hands over its buffers (:class:`BlockRecord`; :class:`bracemj.engine.simulate.StepRows`).
+Each step is the Python path's, in its order: ``mj_step1``; the law at ``data.time`` with ``ctrl``
+set where rank(B) = p; ``mj_step2``; then the record: the loop's record row (state, command, B,
+a, A), the motors' current ``act`` after the step and, with braces, ``sensordata`` and
+``qfrc_actuator``. MuJoCo's warning counters are compared with the loop's every
+:data:`~bracemj.engine.loop.CHECK_EVERY_STEPS` steps of the run, as the driver does; the block
+ends early at a check that finds a warning (:data:`WARNED`) or at a step whose B lost its rank
+(:data:`LOST`: after that step's ``mj_step1`` and law, before its ``mj_step2``, unrecorded), so
+that the driver raises the error of the Python path at the same step and time. The MuJoCo calls
+are C calls (:mod:`bracemj.core.compat_compiled`, which says what an ``mju_error`` does there).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from bracemj.core import compat
+from bracemj.core import compat_compiled as mjc
+from bracemj.engine.kernels_step import control_step
+from bracemj.law import kernels
+from bracemj.law.compiled import bind
+
+_JIT = kernels._JIT
+
+#: :func:`run_block`'s status: every step taken.
+DONE = 0
+#: The last step's B lost its rank (the data is after its ``mj_step1``, ``ctrl`` as before it).
+LOST = 1
+#: MuJoCo's warning counters changed by the check after the last step taken.
+WARNED = 2
+
+
+class BlockRecord(NamedTuple):
+    """The buffers one block of steps is recorded into, step i of the block in row i.
+
+    Attributes:
+        q: (block, nq) [rad]; qvel: (block, nv) [rad/s]; sites: (block, S, 3) [m] (the state the law read).
+        torque: (block, nv) [N m]; voltage: (block, nv) [V]; target: (block, 3) [m]; err: (block,) [m];
+            rank: (block,); a: (block, p) [m/s^2]; b: (block, p, nv) [1/(kg m)]; big_a: (block, p, p) [1/kg]
+            (the command).
+        current: (block + 1, nu) [A]: row i + 1 the motors' current (``act``) after step i.
+        sensors: (block, nsensordata): ``sensordata`` after each step (with braces).
+        applied: (block, nu) [N m]: ``qfrc_actuator`` after each step (with braces).
+    """
+
+    q: np.ndarray
+    qvel: np.ndarray
+    sites: np.ndarray
+    torque: np.ndarray
+    voltage: np.ndarray
+    target: np.ndarray
+    err: np.ndarray
+    rank: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    big_a: np.ndarray
+    current: np.ndarray
+    sensors: np.ndarray
+    applied: np.ndarray
+
+
+class MjArrays(NamedTuple):
+    """The MjData arrays a step's record reads beyond the law's, and the warning counters.
+
+    Attributes:
+        act: (nu,) [A]; sensordata: (nsensordata,); qfrc_actuator: (nv,) [N m].
+        warnings: ``warning.number`` (mjNWARNING,), a view of the data; baseline: the loop's counts
+            at its last check (mjNWARNING,).
+    """
+
+    act: np.ndarray
+    sensordata: np.ndarray
+    qfrc_actuator: np.ndarray
+    warnings: np.ndarray
+    baseline: np.ndarray
+
+
+class BlockResult(NamedTuple):
+    """What :func:`run_block` did: ``steps`` taken and recorded, ``status`` (:data:`DONE`,
+    :data:`LOST`, :data:`WARNED`) and ``time_s`` [s] of the last state the law ran at (NaN: none)."""
+
+    steps: int
+    status: int
+    time_s: float
+
+    @property
+    def lost(self) -> bool:
+        """Whether the block ended at a step whose B lost its rank."""
+        return self.status == LOST
+
+    @property
+    def warned(self) -> bool:
+        """Whether the block ended at a check that found a MuJoCo warning."""
+        return self.status == WARNED
+
+
+@numba.njit(**_JIT)
+def run_block(model, data, count, time_s, k0, i0, check_every, braced, layout, arrays, params, gathered, out, mj,
+              rec):  # pragma: no cover - compiled
+    """Up to ``count`` controlled steps, recorded into rows ``i0 ..`` of ``rec`` (the module); with
+    ``count`` = 0 the law alone at ``time_s`` (:func:`bind_control`).
+
+    The one compiled entry point of the law for the engine (numba inlines ``control_step`` here;
+    a second entry calling it would compile the law's code a second time).
+
+    Args:
+        model, data: The addresses of the MjModel and the MjData (:func:`bracemj.core.compat_compiled.address`).
+        count: Steps to take; 0: only ``control_step`` at ``time_s`` on the data as it is (any
+            number of runs; ``model``, ``data``, ``mj`` and ``rec`` unread).
+        time_s: t [s] of the law with ``count`` = 0 (a step reads ``data.time`` after its ``mj_step1``).
+        k0: Steps of the run before this block (the warning checks fall where (k0 + steps) % check_every == 0).
+        i0: The block buffers' row of the first step.
+        check_every: Steps between the checks of the warning counters.
+        braced: Whether to record ``sensordata`` and ``qfrc_actuator`` (p > 0).
+        layout, arrays, params, gathered, out: :func:`~bracemj.engine.kernels_step.control_step`'s.
+        mj: :class:`MjArrays`; rec: :class:`BlockRecord`.
+
+    Returns:
+        (steps taken, status, t [s] of the law's last state); with ``count`` = 0, (the number of
+        runs whose rank(B) < p, :data:`DONE`, ``time_s``).
+    """
+    if count == 0:
+        return control_step(time_s, layout, arrays, params, gathered, out), DONE, time_s
+    m, d = mjc.pointer(model), mjc.pointer(data)
+    clock = np.full(1, np.nan)
+    g, o = gathered, out
+    for i in range(count):
+        mjc.mj_step1(m, d)
+        mjc.mj_get_state(m, d, mjc.pointer(clock.ctypes.data), mjc.STATE_TIME)
+        if control_step(clock[0], layout, arrays, params, g, o):
+            return i, LOST, clock[0]
+        mjc.mj_step2(m, d)
+        r = i0 + i
+        _copy(g.qpos[0], rec.q[r])
+        _copy(g.qvel[0], rec.qvel[r])
+        _copy2(g.site_pos[0], rec.sites[r])
+        _copy(o.tau[0], rec.torque[r])
+        _copy(o.volt[0], rec.voltage[r])
+        _copy(o.target[0], rec.target[r])
+        rec.err[r], rec.rank[r] = o.err[0], o.rank[0]
+        _copy(o.a[0], rec.a[r])
+        _copy2(o.b[0], rec.b[r])
+        _copy2(o.big_a[0], rec.big_a[r])
+        _copy(mj.act, rec.current[r + 1])
+        if braced:
+            _copy(mj.sensordata, rec.sensors[r])
+            _copy(mj.qfrc_actuator, rec.applied[r])
+        if (k0 + i + 1) % check_every == 0:
+            for w in range(mj.warnings.shape[0]):
+                if mj.warnings[w] != mj.baseline[w]:
+                    return i + 1, WARNED, clock[0]
+    return count, DONE, clock[0]
+
+
+@numba.njit(**_JIT)
+def _copy(src, dst):  # pragma: no cover - compiled
+    """dst[:] = src for 1-d arrays (no array assignment in compiled code: its error path is slow to compile)."""
+    for j in range(src.shape[0]):
+        dst[j] = src[j]
+
+
+@numba.njit(**_JIT)
+def _copy2(src, dst):  # pragma: no cover - compiled
+    """dst[:, :] = src for 2-d arrays (of any strides: a record's field views are not contiguous)."""
+    for j in range(src.shape[0]):
+        _copy(src[j], dst[j])
+
+
+class CompiledBlock:
+    """A loop's blocks of steps through :func:`run_block`, its arguments bound once.
+
+    Args:
+        loop: A loop the block applies to (:func:`applies`).
+        record: The recorder's buffers.
+        check_every: Steps between the checks of MuJoCo's warning counters.
+    """
+
+    def __init__(self, loop, *, record: BlockRecord, check_every: int) -> None:
+        m, d = loop.arm.model, loop.data
+        self._loop, self._record, self._check_every = loop, record, check_every
+        self._addresses = (mjc.address(m), mjc.address(d))
+        self._braced = loop.controller.p > 0
+        self._mj = (d.act, d.sensordata, d.qfrc_actuator, d.warning.number)
+        self._entry = bind(run_block, *self._arguments(k0=0, i0=0, count=0))
+
+    def _arguments(self, *, k0: int, i0: int, count: int) -> tuple:
+        loop = self._loop
+        mj = MjArrays(*self._mj, loop.warning_baseline)
+        return (*self._addresses, count, 0.0, k0, i0, self._check_every, self._braced, *loop.compiled_step, mj,
+                self._record)
+
+    def run(self, *, k0: int, i0: int, count: int) -> BlockResult:
+        """Up to ``count`` steps from step ``k0`` of the run, recorded from row ``i0`` of the buffers."""
+        return BlockResult(*self._entry(*self._arguments(k0=k0, i0=i0, count=count)))
+
+
+def bind_control(layout, arrays, params, gathered, out) -> Callable[..., int]:
+    """:func:`~bracemj.engine.kernels_step.control_step` for these arguments through
+    :func:`run_block` (``count`` = 0), bound once (:func:`bracemj.law.compiled.bind`).
+
+    Returns:
+        ``control(time_s, layout, arrays, params, gathered, out) -> lost``: the law at t [s] on the
+        data as it is, ``ctrl`` set where rank(B) = p; ``lost`` the number of runs whose rank(B) < p.
+    """
+    z = np.zeros
+    mj = MjArrays(z(0), z(0), z(0), z(0, dtype=np.int32), z(0, dtype=np.int32))
+    rec = BlockRecord(z((0, 0)), z((0, 0)), z((0, 0, 0)), z((0, 0)), z((0, 0)), z((0, 0)), z(0), z(0, dtype=np.int64),
+                      z((0, 0)), z((0, 0, 0)), z((0, 0, 0)), z((0, 0)), z((0, 0)), z((0, 0)))
+    entry = bind(run_block, 0, 0, 0, 0.0, 0, 0, 1, False, layout, arrays, params, gathered, out, mj, rec)
+
+    def control(time_s: float, layout, arrays, params, gathered, out) -> int:
+        return entry(0, 0, 0, time_s, 0, 0, 1, False, layout, arrays, params, gathered, out, mj, rec)[0]
+
+    return control
+
+
+def applies(loop) -> bool:
+    """Whether a loop's steps can run as a compiled block: the compiled law on the plant's own data
+    (:attr:`~bracemj.engine.loop.ClosedLoop.compiled_step`) and no joint-side constraint rows (Eq. 1's
+    applied torque then needs :func:`bracemj.core.compat.joint_side_force`, which reads the
+    constraint rows through the Python bindings)."""
+    return loop.compiled_step is not None and not compat.has_joint_side_rows(loop.arm.model)
