@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import mujoco
+import numba
 import numpy as np
 
-from bracemj.core import compat
+from bracemj.core import compat, compat_compiled
 
 #: A chain with every kind of constraint row: an equality (joint coupling), dry friction, a
 #: limit it runs into, and a contact of its tip with the floor.
@@ -57,3 +58,37 @@ def test_joint_side_force_is_the_sum_over_the_non_contact_rows():
     assert {int(mujoco.mjtConstraint.mjCNSTR_EQUALITY), int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF),
             int(mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT)} <= seen
     assert seen & contact_types
+
+
+@numba.njit
+def _c_steps(model, data, count, clock):
+    """``count`` steps by C calls (bracemj.core.compat_compiled), the time read by mj_getState after each."""
+    m, d = compat_compiled.pointer(model), compat_compiled.pointer(data)
+    for i in range(count):
+        compat_compiled.mj_step1(m, d)
+        compat_compiled.mj_step2(m, d)
+        compat_compiled.mj_get_state(m, d, compat_compiled.pointer(clock[i:].ctypes.data), compat_compiled.STATE_TIME)
+
+
+def test_compiled_mj_step_is_the_bindings_step_bit_for_bit():
+    """mj_step1 + mj_step2 called from compiled code and through the Python bindings, from one state
+    over a run that meets every kind of constraint row: the full physics state, the accelerations and
+    the constraint forces equal bit for bit after every step, and mj_getState's time is data.time."""
+    m = mujoco.MjModel.from_xml_string(CHAIN)
+    a, b = mujoco.MjData(m), mujoco.MjData(m)
+    spec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state_a, state_b = np.empty(mujoco.mj_stateSize(m, spec)), np.empty(mujoco.mj_stateSize(m, spec))
+    clock = np.full(1, np.nan)
+    nefc = set()
+    for _ in range(600):
+        _c_steps(compat_compiled.address(m), compat_compiled.address(a), 1, clock)
+        mujoco.mj_step1(m, b)
+        mujoco.mj_step2(m, b)
+        mujoco.mj_getState(m, a, state_a, spec)
+        mujoco.mj_getState(m, b, state_b, spec)
+        np.testing.assert_array_equal(state_a, state_b, strict=True)
+        np.testing.assert_array_equal(a.qacc, b.qacc, strict=True)
+        np.testing.assert_array_equal(a.efc_force, b.efc_force, strict=True)
+        assert clock[0] == a.time == b.time
+        nefc.add(int(a.nefc))
+    assert max(nefc) > 0   # (constraint rows were met)
