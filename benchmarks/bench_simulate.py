@@ -14,8 +14,11 @@ state with zero voltage. "control" is :meth:`ClosedLoop.control` alone (state, l
 rank check and ``ctrl``; for the paper's law one compiled call,
 :func:`bracemj.engine.kernels_step.control_step`), at one state. The last lines
 split a step into stages, each timed right after a bare stepping and given as its ratio to it:
-``mj_step1`` + ``mj_step2``, then the whole controlled step (:meth:`ClosedLoop.step`), then
-``simulate`` (the recording and the block reductions on top).
+``mj_step1`` + ``mj_step2`` from Python; the controlled step from Python (:meth:`ClosedLoop.step`,
+the per-step path of the viewer and the online runs); the run driver with the recorder alone
+(:class:`~bracemj.engine.simulate.StepRows`: for the ideal robot one compiled call per block of
+steps, :mod:`bracemj.engine.block`, with the recording); then ``simulate`` (the block
+reductions into the summary and the series on top).
 
 ``--sensors`` (issue 17): the case as given (default ``paper-real``: its plant, model and
 sensors with a 1 kHz controller) against the same case with ideal sensors (its ``[sensors]``
@@ -34,8 +37,9 @@ import mujoco
 
 from bracemj.core.case import IDEAL, load_case
 from bracemj.core.model import build_model
+from bracemj.engine import driver
 from bracemj.engine.loop import ClosedLoop
-from bracemj.engine.simulate import simulate
+from bracemj.engine.simulate import StepRows, simulate
 from bracemj.law.build import initial_data
 
 
@@ -51,7 +55,8 @@ def bare_seconds(arm, case) -> float:
 
 def staged_seconds(arm, case) -> dict[str, float]:
     """Wall times [s] of ``case.steps`` steps built up stage by stage: ``mj_step1`` + ``mj_step2``;
-    the whole :meth:`ClosedLoop.step` (plus the state, the law, its mass solve, the rank check)."""
+    the whole :meth:`ClosedLoop.step` (plus the state, the law, its mass solve, the rank check);
+    the run driver with the recorder alone (the compiled block where it applies)."""
     m, n = arm.model, case.steps
     d = initial_data(case, arm)
     t0 = time.perf_counter()
@@ -64,7 +69,9 @@ def staged_seconds(arm, case) -> dict[str, float]:
     for _ in range(n):
         loop.step()
     t3 = time.perf_counter()
-    return {"split step": t1 - t0, "+ state and law (step)": t3 - t2}
+    loop = ClosedLoop(arm, case)
+    recorded = driver.run(loop, n, probes=(StepRows(loop, block=driver.BLOCK_STEPS),))
+    return {"split step": t1 - t0, "+ law, per step (step)": t3 - t2, "+ recording (driver)": recorded}
 
 
 def control_seconds(arm, case, calls: int) -> float:
@@ -143,7 +150,7 @@ def main() -> None:
     print("  where a step goes (ratios to the bare stepping of the same repeat, median):")
     for name, ratios in stages.items():
         print(f"    {name:22s} {statistics.median(ratios):5.2f}")
-    print(f"    {'+ recording (simulate)':22s} {statistics.median(pairs):5.2f}")
+    print(f"    {'+ reductions (simulate)':22s} {statistics.median(pairs):5.2f}")
 
 
 if __name__ == "__main__":
