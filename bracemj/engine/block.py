@@ -129,15 +129,17 @@ def run_block(model, data, count, time_s, k0, i0, check_every, braced, layout, a
         (steps taken, status, t [s] of the law's last state); with ``count`` = 0, (the number of
         runs whose rank(B) < p, :data:`DONE`, ``time_s``).
     """
-    if count == 0:
-        return control_step(time_s, layout, arrays, params, gathered, out), DONE, time_s
     m, d = mjc.pointer(model), mjc.pointer(data)
-    clock = np.full(1, np.nan)
+    clock = np.full(1, time_s)
     g, o = gathered, out
-    for i in range(count):
-        mjc.mj_step1(m, d)
-        mjc.mj_get_state(m, d, mjc.pointer(clock.ctypes.data), mjc.STATE_TIME)
-        if control_step(clock[0], layout, arrays, params, g, o):
+    for i in range(max(count, 1)):   # (one call site: numba inlines control_step at every one)
+        if count:
+            mjc.mj_step1(m, d)
+            mjc.mj_get_state(m, d, mjc.pointer(clock.ctypes.data), mjc.STATE_TIME)
+        lost = control_step(clock[0], layout, arrays, params, g, o)
+        if count == 0:
+            return lost, DONE, time_s
+        if lost:
             return i, LOST, clock[0]
         mjc.mj_step2(m, d)
         r = i0 + i
