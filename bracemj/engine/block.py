@@ -120,7 +120,7 @@ def run_block(model, data, count, time_s, k0, i0, check_every, braced, layout, a
         time_s: t [s] of the law with ``count`` = 0 (a step reads ``data.time`` after its ``mj_step1``).
         k0: Steps of the run before this block (the warning checks fall where (k0 + steps) % check_every == 0).
         i0: The block buffers' row of the first step.
-        check_every: Steps between the checks of the warning counters.
+        check_every: Steps between the checks of the warning counters (0: none, the caller checks).
         braced: Whether to record ``sensordata`` and ``qfrc_actuator`` (p > 0).
         layout, arrays, params, gathered, out: :func:`~bracemj.engine.kernels_step.control_step`'s.
         mj: :class:`MjArrays`; rec: :class:`BlockRecord`.
@@ -157,7 +157,7 @@ def run_block(model, data, count, time_s, k0, i0, check_every, braced, layout, a
         if braced:
             _copy(mj.sensordata, rec.sensors[r])
             _copy(mj.qfrc_actuator, rec.applied[r])
-        if (k0 + i + 1) % check_every == 0:
+        if check_every and (k0 + i + 1) % check_every == 0:
             for w in range(mj.warnings.shape[0]):
                 if mj.warnings[w] != mj.baseline[w]:
                     return i + 1, WARNED, clock[0]
@@ -183,15 +183,16 @@ class CompiledBlock:
 
     Args:
         loop: A loop the block applies to (:func:`applies`).
-        record: The recorder's buffers.
-        check_every: Steps between the checks of MuJoCo's warning counters.
+        record: The recorder's buffers (None: a scratch row, for :meth:`ClosedLoop.step
+            <bracemj.engine.loop.ClosedLoop.step>`, whose record is the loop's own).
+        check_every: Steps between the checks of MuJoCo's warning counters (0: none).
     """
 
-    def __init__(self, loop, *, record: BlockRecord, check_every: int) -> None:
+    def __init__(self, loop, *, record: BlockRecord | None, check_every: int) -> None:
         m, d = loop.arm.model, loop.data
-        self._loop, self._record, self._check_every = loop, record, check_every
+        self._braced = loop.controller.p > 0 and record is not None
+        self._loop, self._record, self._check_every = loop, record or _scratch(loop), check_every
         self._addresses = (mjc.address(m), mjc.address(d))
-        self._braced = loop.controller.p > 0
         self._mj = (d.act, d.sensordata, d.qfrc_actuator, d.warning.number)
         self._entry = bind(run_block, *self._arguments(k0=0, i0=0, count=0))
 
@@ -204,6 +205,14 @@ class CompiledBlock:
     def run(self, *, k0: int, i0: int, count: int) -> BlockResult:
         """Up to ``count`` steps from step ``k0`` of the run, recorded from row ``i0`` of the buffers."""
         return BlockResult(*self._entry(*self._arguments(k0=k0, i0=i0, count=count)))
+
+
+def _scratch(loop) -> BlockRecord:
+    """A one-step :class:`BlockRecord` in the shapes of ``loop``'s record (nothing braced recorded)."""
+    r = np.zeros(1, dtype=loop.record_dtype())
+    m, z = loop.arm.model, np.zeros
+    return BlockRecord(*(r[name] for name in ("q", "qvel", "sites", "torque", "voltage", "target", "err", "rank", "a",
+                                              "B", "A")), z((2, m.nu)), z((1, m.nsensordata)), z((1, m.nu)))
 
 
 def bind_control(layout, arrays, params, gathered, out) -> Callable[..., int]:

@@ -81,8 +81,8 @@ class ClosedLoop:
         if self.measured is not None and self._layout is None:
             raise CaseError("[plant], [model] and [sensors] need hinge and slide joints (the compiled step)")
         self._data_arrays = data_arrays(self.data if self.measured is None else self.measured.data)
-        self.controller = make_controller([case], [arm.controller_arm]) if controller is None else controller
         self._warnings = compat.warning_counts(self.data)
+        self.controller = make_controller([case], [arm.controller_arm]) if controller is None else controller
         self._braced_controller = self.controller
         self._own_model = False
         self._surface_affinity = m.geom_conaffinity.copy()
@@ -169,7 +169,7 @@ class ClosedLoop:
         self.record = r = np.zeros(1, dtype=self.record_dtype())
         #: The record's views the measured loop writes the plant's truth into (q, qvel, voltage, sites, target).
         self._truth = tuple(r[name][0] for name in ("q", "qvel", "voltage", "sites", "target"))
-        self._fused = None
+        self._fused = self._one_step = None
         if self._layout is None or not isinstance(ctl, PaperController):  # (not another law)
             return
         self._fused_command = Command(r["torque"], r["voltage"], r["B"], r["a"], r["A"], r["rank"], r["target"],
@@ -180,6 +180,8 @@ class ClosedLoop:
         out = LawOut(r["torque"], r["voltage"], r["target"], r["err"], r["B"], r["a"], r["A"], r["rank"])
         self._fused = (self._layout, self._data_arrays, ctl.params, self._gathered, out)
         self._step_law = block.bind_control(*self._fused)
+        #: :meth:`step` as one compiled call (mj_step1, the law, mj_step2) where the law reads the plant's data.
+        self._one_step = None if self.measured is not None else block.CompiledBlock(self, record=None, check_every=0)
 
     def _solve(self, rows: np.ndarray) -> np.ndarray:
         """M^-1 applied to rows (1, k, nv) with MuJoCo's factorization of the current state."""
@@ -236,7 +238,12 @@ class ClosedLoop:
             self.observer.reset()
 
     def step(self) -> Command:
-        """One physics step with the voltage computed at the current state (:meth:`control`)."""
+        """One physics step with the voltage computed at the current state (:meth:`control`); for
+        the compiled law on the plant's own data one compiled call
+        (:class:`~bracemj.engine.block.CompiledBlock`, one step, no warning check: the driver's)."""
+        if self._one_step is not None:
+            self.took_steps(self._one_step.run(k0=0, i0=0, count=1))
+            return self.command
         m, d = self.arm.model, self.data
         mujoco.mj_step1(m, d)
         cmd = self.control()
