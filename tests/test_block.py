@@ -101,6 +101,7 @@ def test_a_divergence_inside_a_block_raises_the_same_error(monkeypatch):
         errors.append(err.value)
     compiled, stepped = errors
     assert str(compiled) == str(stepped)
+    assert "The simulation is unstable" in str(compiled)   # MuJoCo's text reached the handler from the C call
     assert (compiled.time_s, compiled.cause) == (stepped.time_s, stepped.cause)
     steps = round(compiled.time_s / case.timestep_s)
     assert steps % CHECK_EVERY_STEPS == 0 and 0 < steps < driver.BLOCK_STEPS   # inside the first block

@@ -14,8 +14,8 @@ with exit code 1. With MuJoCo 4.0.1 that is what a stack overflow in ``mj_stackA
 (a ``<size memory>`` too small for the narrowphase's buffers); an arena too small for the
 contacts or the constraint rows is a warning (``mjWARN_CONTACTFULL``, ``mjWARN_CNSTRFULL``),
 which the compiled block checks like every warning. Warnings reach the Python handler of
-:func:`bracemj.core.compat.captured_warnings` from compiled code too (the bindings' callback
-takes the GIL itself).
+:func:`bracemj.core.compat.captured_warnings` from compiled code too, which runs without the
+GIL (numba's ``nogil``): the bindings' callback is called all the same (tests/test_block.py).
 """
 
 from __future__ import annotations
