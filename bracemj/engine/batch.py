@@ -352,7 +352,7 @@ class BatchEngine:
             lost = 0
             for g, step_law, args, gathered, law_out in self._fused:
                 j = g.index
-                lost += step_law(time_s, *args)
+                lost += step_law(time_s, *args)[0]
                 rec["qvel"][i, j] = gathered.qvel
                 volt[j] = law_out.volt
                 rec["err"][i, j] = law_out.err

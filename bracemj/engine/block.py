@@ -18,6 +18,7 @@ are C calls (:mod:`bracemj.core.compat_compiled`, which says what an ``mju_error
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -44,29 +45,25 @@ class BlockRecord(NamedTuple):
     """The buffers one block of steps is recorded into, step i of the block in row i.
 
     Attributes:
-        q: (block, nq) [rad]; qvel: (block, nv) [rad/s]; sites: (block, S, 3) [m] (the state the law read).
-        torque: (block, nv) [N m]; voltage: (block, nv) [V]; target: (block, 3) [m]; err: (block,) [m];
-            rank: (block,); a: (block, p) [m/s^2]; b: (block, p, nv) [1/(kg m)]; big_a: (block, p, p) [1/kg]
-            (the command).
+        row: The loop's record row (:attr:`~bracemj.engine.loop.ClosedLoop.record`: the state the
+            law read and its command, written by the law) as 8-byte words, (W,) int64 (a view).
+        rows: The recorder's rows of that dtype as words, (block, W) int64: row i a copy of ``row``
+            after step i (bit for bit, the structured copy of the Python path).
         current: (block + 1, nu) [A]: row i + 1 the motors' current (``act``) after step i.
         sensors: (block, nsensordata): ``sensordata`` after each step (with braces).
         applied: (block, nu) [N m]: ``qfrc_actuator`` after each step (with braces).
     """
 
-    q: np.ndarray
-    qvel: np.ndarray
-    sites: np.ndarray
-    torque: np.ndarray
-    voltage: np.ndarray
-    target: np.ndarray
-    err: np.ndarray
-    rank: np.ndarray
-    a: np.ndarray
-    b: np.ndarray
-    big_a: np.ndarray
+    row: np.ndarray
+    rows: np.ndarray
     current: np.ndarray
     sensors: np.ndarray
     applied: np.ndarray
+
+
+def words(records: np.ndarray) -> np.ndarray:
+    """A structured array of n records (every field 8 bytes) as its 8-byte words, (n, W) int64 (a view)."""
+    return records.view(np.int64).reshape(len(records), -1)
 
 
 class MjArrays(NamedTuple):
@@ -87,16 +84,11 @@ class MjArrays(NamedTuple):
 
 class BlockResult(NamedTuple):
     """What :func:`run_block` did: ``steps`` taken and recorded, ``status`` (:data:`DONE`,
-    :data:`LOST`, :data:`WARNED`) and ``time_s`` [s] of the last state the law ran at (NaN: none)."""
+    :data:`LOST`, :data:`WARNED`) and ``time_s`` [s] of the last state the law ran at."""
 
     steps: int
     status: int
     time_s: float
-
-    @property
-    def lost(self) -> bool:
-        """Whether the block ended at a step whose B lost its rank."""
-        return self.status == LOST
 
     @property
     def warned(self) -> bool:
@@ -105,8 +97,8 @@ class BlockResult(NamedTuple):
 
 
 @numba.njit(**_JIT)
-def run_block(model, data, count, time_s, k0, i0, check_every, braced, layout, arrays, params, gathered, out, mj,
-              rec):  # pragma: no cover - compiled
+def run_block(model, data, count, k0, i0, check_every, braced, mj, rec, time_s, layout, arrays, params, gathered,
+              out):  # pragma: no cover - compiled
     """Up to ``count`` controlled steps, recorded into rows ``i0 ..`` of ``rec`` (the module); with
     ``count`` = 0 the law alone at ``time_s`` (:func:`bind_control`).
 
@@ -117,13 +109,14 @@ def run_block(model, data, count, time_s, k0, i0, check_every, braced, layout, a
         model, data: The addresses of the MjModel and the MjData (:func:`bracemj.core.compat_compiled.address`).
         count: Steps to take; 0: only ``control_step`` at ``time_s`` on the data as it is (any
             number of runs; ``model``, ``data``, ``mj`` and ``rec`` unread).
-        time_s: t [s] of the law with ``count`` = 0 (a step reads ``data.time`` after its ``mj_step1``).
         k0: Steps of the run before this block (the warning checks fall where (k0 + steps) % check_every == 0).
         i0: The block buffers' row of the first step.
         check_every: Steps between the checks of the warning counters (0: none, the caller checks).
         braced: Whether to record ``sensordata`` and ``qfrc_actuator`` (p > 0).
-        layout, arrays, params, gathered, out: :func:`~bracemj.engine.kernels_step.control_step`'s.
         mj: :class:`MjArrays`; rec: :class:`BlockRecord`.
+        time_s: t [s] of the law with ``count`` = 0 (a step reads ``data.time`` after its ``mj_step1``).
+        layout, arrays, params, gathered, out: :func:`~bracemj.engine.kernels_step.control_step`'s
+            (last, so that :func:`bind_control` binds the others once).
 
     Returns:
         (steps taken, status, t [s] of the law's last state); with ``count`` = 0, (the number of
@@ -143,16 +136,7 @@ def run_block(model, data, count, time_s, k0, i0, check_every, braced, layout, a
             return i, LOST, clock[0]
         mjc.mj_step2(m, d)
         r = i0 + i
-        _copy(g.qpos[0], rec.q[r])
-        _copy(g.qvel[0], rec.qvel[r])
-        _copy2(g.site_pos[0], rec.sites[r])
-        _copy(o.tau[0], rec.torque[r])
-        _copy(o.volt[0], rec.voltage[r])
-        _copy(o.target[0], rec.target[r])
-        rec.err[r], rec.rank[r] = o.err[0], o.rank[0]
-        _copy(o.a[0], rec.a[r])
-        _copy2(o.b[0], rec.b[r])
-        _copy2(o.big_a[0], rec.big_a[r])
+        _copy(rec.row, rec.rows[r])
         _copy(mj.act, rec.current[r + 1])
         if braced:
             _copy(mj.sensordata, rec.sensors[r])
@@ -169,13 +153,6 @@ def _copy(src, dst):  # pragma: no cover - compiled
     """dst[:] = src for 1-d arrays (no array assignment in compiled code: its error path is slow to compile)."""
     for j in range(src.shape[0]):
         dst[j] = src[j]
-
-
-@numba.njit(**_JIT)
-def _copy2(src, dst):  # pragma: no cover - compiled
-    """dst[:, :] = src for 2-d arrays (of any strides: a record's field views are not contiguous)."""
-    for j in range(src.shape[0]):
-        _copy(src[j], dst[j])
 
 
 class CompiledBlock:
@@ -195,12 +172,16 @@ class CompiledBlock:
         self._addresses = (mjc.address(m), mjc.address(d))
         self._mj = (d.act, d.sensordata, d.qfrc_actuator, d.warning.number)
         self._entry = bind(run_block, *self._arguments(k0=0, i0=0, count=0))
+        #: One step into row 0, the arguments bound now (so the warning counts of now: for a block
+        #: with ``check_every`` = 0), :func:`run_block`'s plain tuple (a partial: no Python frame per call).
+        self.step: Callable[[], tuple[int, int, float]] = functools.partial(
+            self._entry, *self._arguments(k0=0, i0=0, count=1))
 
     def _arguments(self, *, k0: int, i0: int, count: int) -> tuple:
         loop = self._loop
         mj = MjArrays(*self._mj, loop.warning_baseline)
-        return (*self._addresses, count, 0.0, k0, i0, self._check_every, self._braced, *loop.compiled_step, mj,
-                self._record)
+        return (*self._addresses, count, k0, i0, self._check_every, self._braced, mj, self._record, 0.0,
+                *loop.compiled_step)
 
     def run(self, *, k0: int, i0: int, count: int) -> BlockResult:
         """Up to ``count`` steps from step ``k0`` of the run, recorded from row ``i0`` of the buffers."""
@@ -208,31 +189,27 @@ class CompiledBlock:
 
 
 def _scratch(loop) -> BlockRecord:
-    """A one-step :class:`BlockRecord` in the shapes of ``loop``'s record (nothing braced recorded)."""
-    r = np.zeros(1, dtype=loop.record_dtype())
+    """A one-step :class:`BlockRecord` of ``loop``'s record (nothing braced recorded)."""
+    row = words(loop.record)
     m, z = loop.arm.model, np.zeros
-    return BlockRecord(*(r[name] for name in ("q", "qvel", "sites", "torque", "voltage", "target", "err", "rank", "a",
-                                              "B", "A")), z((2, m.nu)), z((1, m.nsensordata)), z((1, m.nu)))
+    return BlockRecord(row[0], np.zeros_like(row), z((2, m.nu)), z((1, m.nsensordata)), z((1, m.nu)))
 
 
-def bind_control(layout, arrays, params, gathered, out) -> Callable[..., int]:
-    """:func:`~bracemj.engine.kernels_step.control_step` for these arguments through
+def bind_control(layout, arrays, params, gathered, out) -> Callable[..., tuple[int, int, float]]:
+    """:func:`~bracemj.engine.kernels_step.control_step` for arguments like these through
     :func:`run_block` (``count`` = 0), bound once (:func:`bracemj.law.compiled.bind`).
 
     Returns:
-        ``control(time_s, layout, arrays, params, gathered, out) -> lost``: the law at t [s] on the
-        data as it is, ``ctrl`` set where rank(B) = p; ``lost`` the number of runs whose rank(B) < p.
+        ``control(time_s, layout, arrays, params, gathered, out) -> (lost, DONE, time_s)``: the
+        law at t [s] on the data as it is, ``ctrl`` set where rank(B) = p; ``lost`` the number of
+        runs whose rank(B) < p (:func:`run_block` with its leading arguments bound: a
+        ``functools.partial``, no Python frame per call).
     """
     z = np.zeros
     mj = MjArrays(z(0), z(0), z(0), z(0, dtype=np.int32), z(0, dtype=np.int32))
-    rec = BlockRecord(z((0, 0)), z((0, 0)), z((0, 0, 0)), z((0, 0)), z((0, 0)), z((0, 0)), z(0), z(0, dtype=np.int64),
-                      z((0, 0)), z((0, 0, 0)), z((0, 0, 0)), z((0, 0)), z((0, 0)), z((0, 0)))
-    entry = bind(run_block, 0, 0, 0, 0.0, 0, 0, 1, False, layout, arrays, params, gathered, out, mj, rec)
-
-    def control(time_s: float, layout, arrays, params, gathered, out) -> int:
-        return entry(0, 0, 0, time_s, 0, 0, 1, False, layout, arrays, params, gathered, out, mj, rec)[0]
-
-    return control
+    rec = BlockRecord(z(0, dtype=np.int64), z((0, 0), dtype=np.int64), z((0, 0)), z((0, 0)), z((0, 0)))
+    lead = (0, 0, 0, 0, 0, 0, False, mj, rec)
+    return functools.partial(bind(run_block, *lead, 0.0, layout, arrays, params, gathered, out), *lead)
 
 
 def applies(loop) -> bool:

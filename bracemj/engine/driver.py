@@ -102,7 +102,7 @@ class Driver:
         k0, rec = self.k, self._recorder
         result = self._compiled.run(k0=k0, i0=rec.begin(), count=count)
         rec.took(result.steps)
-        self.loop.took_steps(result)   # (raises ControllabilityLost where the Python path does)
+        self.loop.took_steps(result.steps, status=result.status, time_s=result.time_s)   # (may raise)
         k = k0 + result.steps
         if result.warned:
             self.loop.check(self._messages, time_s=k * self._h)

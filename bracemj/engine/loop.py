@@ -130,19 +130,18 @@ class ClosedLoop:
         """MuJoCo's warning counts at the last :meth:`check` (or reset) that passed."""
         return self._warnings
 
-    def took_steps(self, result) -> None:
-        """After steps taken outside :meth:`step` by a compiled block
-        (:class:`bracemj.engine.block.BlockResult`): the command and its time are the last step's,
-        as :meth:`control` leaves them.
+    def took_steps(self, steps: int, *, status: int, time_s: float) -> None:
+        """After ``steps`` steps taken by a compiled block (:func:`bracemj.engine.block.run_block`,
+        its ``status`` and the time of the law's last state [s]): the command and its time are the
+        last step's, as :meth:`control` leaves them.
 
         Raises:
             ControllabilityLost: The block ended at a step whose B lost its rank.
         """
-        if result.time_s == result.time_s:   # (the law ran at least once: not NaN)
-            self._time_s, self._last_state = result.time_s, None
-        if result.steps:
+        self._time_s, self._last_state = time_s, None
+        if steps:
             self.command = self._fused_command
-        if result.lost:
+        if status == block.LOST:
             self._lost(self._fused_command)
 
     def record_dtype(self) -> np.dtype:
@@ -242,7 +241,11 @@ class ClosedLoop:
         the compiled law on the plant's own data one compiled call
         (:class:`~bracemj.engine.block.CompiledBlock`, one step, no warning check: the driver's)."""
         if self._one_step is not None:
-            self.took_steps(self._one_step.run(k0=0, i0=0, count=1))
+            _, status, self._time_s = self._one_step.step()
+            self._last_state = None
+            if status == block.LOST:
+                self._lost(self._fused_command)
+            self.command = self._fused_command
             return self.command
         m, d = self.arm.model, self.data
         mujoco.mj_step1(m, d)
@@ -266,7 +269,7 @@ class ClosedLoop:
         d = self.data
         self._time_s = t = d.time
         if self._fused is not None:
-            lost = self._step_law(t, *self._fused)   # (sets ctrl where rank(B) = p)
+            lost = self._step_law(t, *self._fused)[0]   # (sets ctrl where rank(B) = p)
             self._last_state, cmd = None, self._fused_command
         else:
             self._last_state = state = self.state()
@@ -290,7 +293,7 @@ class ClosedLoop:
             if self.observer is not None:
                 self.observer.update(side.measurement.current_A)
             self._time_s = t = side.data.time
-            if self._step_law(t, *self._fused):
+            if self._step_law(t, *self._fused)[0]:
                 self._lost(self._fused_command)
             d.ctrl[:] = side.hold.push(side.data.ctrl)
             self.command = self._fused_command

@@ -20,7 +20,7 @@ from bracemj.core import compat
 from bracemj.core.case import SETTLE_TIME_S, Case, paper_case
 from bracemj.core.model import Arm, build_model, check_arm
 from bracemj.engine import driver
-from bracemj.engine.block import BlockRecord
+from bracemj.engine.block import BlockRecord, words
 from bracemj.engine.driver import BLOCK_STEPS
 from bracemj.engine.loop import ClosedLoop
 from bracemj.engine.summary import RunningSummary, RunSummary, motor_constants, tangential_drift
@@ -97,9 +97,7 @@ class StepRows:
         self._i = 0
         self._carry = 0   # steps of the last block: its current after them is the next block's row 0
         #: The same buffers for a compiled block of steps (:mod:`bracemj.engine.block`).
-        self.block_record = BlockRecord(*(rows[name] for name in ("q", "qvel", "sites", "torque", "voltage", "target",
-                                                                  "err", "rank", "a", "B", "A")),
-                                        self._cur[:, 0], self._sens, self._applied)
+        self.block_record = BlockRecord(words(loop.record)[0], words(rows), self._cur[:, 0], self._sens, self._applied)
 
     def begin(self) -> int:
         """The buffers' row of the next step (at a block's first step, the current carried into row 0)."""
