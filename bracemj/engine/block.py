@@ -171,7 +171,7 @@ class CompiledBlock:
         self._loop, self._record, self._check_every = loop, record or _scratch(loop), check_every
         self._addresses = (mjc.address(m), mjc.address(d))
         self._mj = (d.act, d.sensordata, d.qfrc_actuator, d.warning.number)
-        self._entry = bind(run_block, *self._arguments(k0=0, i0=0, count=0))
+        self._entry = loop.compiled_entry   # (the one bound for the loop's arguments: binding again costs ~5 ms)
         #: One step into row 0, the arguments bound now (so the warning counts of now: for a block
         #: with ``check_every`` = 0), :func:`run_block`'s plain tuple (a partial: no Python frame per call).
         self.step: Callable[[], tuple[int, int, float]] = functools.partial(

@@ -126,6 +126,12 @@ class ClosedLoop:
         return self._fused if self.measured is None else None
 
     @property
+    def compiled_entry(self):
+        """numba's entry point of :func:`bracemj.engine.block.run_block` for :attr:`compiled_step`'s
+        types, bound once (None where :attr:`compiled_step` is)."""
+        return None if self.compiled_step is None else self._step_law.func
+
+    @property
     def warning_baseline(self) -> np.ndarray:
         """MuJoCo's warning counts at the last :meth:`check` (or reset) that passed."""
         return self._warnings
