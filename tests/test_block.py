@@ -7,8 +7,6 @@ no (patched here to say no)."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -62,7 +60,8 @@ def _summary(result) -> dict:
     paper_case().replace(duration_s=2.5),                     # blocks of 1000, 1000, 500 steps
     paper_case().replace(duration_s=0.5, braced=False),       # the free arm: p = 0, nothing braced recorded
     load_case("six-link-two-braces").replace(duration_s=1.2),  # two braces
-], ids=["paper", "free", "six-link"])
+    load_case("pusher").replace(duration_s=1.2),              # joint limits and dry friction: Eq. 1's joint-side rows
+], ids=["paper", "free", "six-link", "pusher"])
 @pytest.mark.filterwarnings("ignore::bracemj.errors.ContactLostWarning")   # (six-link: a 1 ms lift, both paths)
 def test_block_and_step_by_step_give_the_same_run(case, monkeypatch):
     assert block.applies(ClosedLoop(build_model(case), case))
@@ -143,15 +142,17 @@ def test_a_rank_loss_raises_the_same_controllability_lost():
     np.testing.assert_array_equal(c0, c1, strict=True)
 
 
-def test_the_block_is_not_taken_where_the_python_path_is_needed():
-    """Per-step probes other than the recorder, a robot that is not its model and joint-side
-    constraint rows (Eq. 1's applied torque) keep the step-by-step path."""
+def test_the_block_is_not_taken_where_the_python_path_is_needed(monkeypatch):
+    """Per-step probes other than the recorder, a robot that is not its model, and joint-side
+    constraint rows whose counts and forces are not found in mjData keep the step-by-step path."""
     case = paper_case().replace(duration_s=0.05)
     assert _driver(case, per_step=False)[0]._compiled is not None
     assert _driver(case, per_step=True)[0]._compiled is None
     real = paper_case().replace(duration_s=0.05, robust=True)
     assert not block.applies(ClosedLoop(build_model(real), real))
-    limited = dataclasses.replace(case)
-    arm = build_model(limited)
+    arm = build_model(case)
     arm.model.jnt_limited[0], arm.model.jnt_range[0] = 1, (-3.0, 3.0)
-    assert not block.applies(ClosedLoop(arm, limited))
+    assert block.applies(ClosedLoop(arm, case))
+    monkeypatch.setattr(block.mjc, "constraint_fields", lambda data: None)
+    assert not block.applies(ClosedLoop(arm, case))
+    assert block.applies(ClosedLoop(build_model(case), case))   # (no joint-side rows: not asked)

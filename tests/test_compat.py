@@ -92,3 +92,27 @@ def test_compiled_mj_step_is_the_bindings_step_bit_for_bit():
         assert clock[0] == a.time == b.time
         nefc.add(int(a.nefc))
     assert max(nefc) > 0   # (constraint rows were met)
+
+
+def test_constraint_fields_are_the_bindings_counts_and_forces():
+    """Along the chain's run (equality, friction, limit and contact rows come and go): the counts and
+    the efc_force rows read at constraint_fields' offsets equal the bindings' ne, nf, nl, nefc and
+    efc_force after every step (read with ctypes, independently of the compiled loads)."""
+    import ctypes
+
+    m = mujoco.MjModel.from_xml_string(CHAIN)
+    d = mujoco.MjData(m)
+    seen = set()
+    for _ in range(600):
+        mujoco.mj_step(m, d)
+        fields = compat_compiled.constraint_fields(d)
+        assert fields is not None
+        base = compat_compiled.address(d)
+        counts = [ctypes.c_int.from_address(base + fields.counts + 4 * i).value for i in range(4)]
+        assert counts == [d.ne, d.nf, d.nl, d.nefc]
+        rows = ctypes.c_void_p.from_address(base + fields.efc_force).value
+        if d.nefc:
+            forces = np.ctypeslib.as_array((ctypes.c_double * d.nefc).from_address(rows))
+            np.testing.assert_array_equal(forces, d.efc_force, strict=True)
+        seen.add((d.ne > 0, d.nf > 0, d.nl > 0, d.nefc > d.ne + d.nf + d.nl))
+    assert (True, True, True, True) in seen   # every kind of row at once

@@ -20,12 +20,17 @@ GIL (numba's ``nogil``): the bindings' callback is called all the same (tests/te
 
 from __future__ import annotations
 
+import ctypes
 import glob
+import math
 import os
+from typing import NamedTuple
 
 import llvmlite.binding as llvm
 import mujoco
 import numba
+from llvmlite import ir
+from mujoco.introspect import ast_nodes, structs
 from numba.core import cgutils
 from numba.extending import intrinsic
 
@@ -52,6 +57,10 @@ mj_step2 = numba.types.ExternalFunction("mj_step2", _void_md)
 #: ``void mj_getState(const mjModel* m, const mjData* d, mjtNum* state, int sig)``.
 mj_get_state = numba.types.ExternalFunction(
     "mj_getState", numba.types.void(numba.types.voidptr, numba.types.voidptr, numba.types.voidptr, numba.types.int32))
+#: ``void mj_mulJacTVec(const mjModel* m, const mjData* d, mjtNum* res, const mjtNum* vec)``.
+mj_mul_jac_t_vec = numba.types.ExternalFunction(
+    "mj_mulJacTVec", numba.types.void(numba.types.voidptr, numba.types.voidptr, numba.types.voidptr,
+                                      numba.types.voidptr))
 #: ``mjSTATE_TIME``: the state component :data:`mj_get_state` reads for the time [s].
 STATE_TIME = int(mujoco.mjtState.mjSTATE_TIME)
 
@@ -67,3 +76,96 @@ def pointer(typingctx, addr):  # pragma: no cover - compiled
 def address(obj: mujoco.MjModel | mujoco.MjData) -> int:
     """The address of the C struct behind an ``MjModel`` or ``MjData`` (valid for the object's life)."""
     return int(obj._address)
+
+
+#: Bytes of the C scalar types in ``mjData``'s header (x86-64 and arm64 alike).
+_SCALAR_BYTES = {"int": 4, "mjtBool": 1, "mjtNum": 8, "mjtSize": 8, "size_t": 8, "uintptr_t": 8}
+
+
+class ConstraintFields(NamedTuple):
+    """Where a step's constraint counts and forces are in ``mjData`` [bytes from its start].
+
+    Attributes:
+        counts: ``ne``, ``nf``, ``nl``, ``nefc``: four consecutive ``int`` from here.
+        efc_force: The ``mjtNum* efc_force`` pointer (the rows' forces, ``nefc`` of them).
+    """
+
+    counts: int
+    efc_force: int
+
+
+def _bytes(t) -> tuple[int, int]:
+    """(size, alignment) [bytes] of an introspected C type of ``mjData``'s header."""
+    if isinstance(t, ast_nodes.PointerType):
+        return 8, 8
+    if isinstance(t, ast_nodes.ArrayType):
+        size, align = _bytes(t.inner_type)
+        return size * math.prod(t.extents), align
+    if t.name in _SCALAR_BYTES:
+        return _SCALAR_BYTES[t.name], _SCALAR_BYTES[t.name]
+    end, align = _layout(structs.STRUCTS[t.name].fields, until=None)
+    return -(-end // align) * align, align
+
+
+def _layout(fields, *, until: str | None) -> tuple[int, int]:
+    """C's layout of ``fields`` from 0: (offset of ``until``, or the end; the largest alignment)."""
+    offset, largest = 0, 1
+    for f in fields:
+        size, align = _bytes(f.type)
+        offset = -(-offset // align) * align
+        if f.name == until:
+            return offset, largest
+        offset, largest = offset + size, max(largest, align)
+    return offset, largest
+
+
+def constraint_fields(data: mujoco.MjData) -> ConstraintFields | None:
+    """:class:`ConstraintFields` of this MuJoCo's ``mjData``, laid out from its introspected
+    declaration (``mujoco.introspect``) after the ``warning`` array (whose address the bindings
+    give), and checked against the bindings on ``data``: ``ne``, ``nf``, ``nl``, ``nefc``,
+    ``time`` and the ``qpos``, ``qvel``, ``act`` and ``efc_force`` pointers. None where the
+    declaration has a type this layout does not know or any check fails (the caller then reads
+    them through the bindings)."""
+    fields = structs.STRUCTS["mjData"].fields
+    names = [f.name for f in fields]
+    start = names.index("warning")
+    try:
+        rel = {name: _layout(fields[start:], until=name)[0] for name in ("ne", "time", "qpos", "qvel", "act",
+                                                                         "efc_force")}
+    except (KeyError, AttributeError):
+        return None
+    number = ctypes.sizeof(ctypes.c_int) * [f.name for f in structs.STRUCTS["mjWarningStat"].fields].index("number")
+    base = data.warning.number.ctypes.data - number   # &data->warning[0]
+    at = {name: base + off for name, off in rel.items()}
+    ints = [ctypes.c_int.from_address(at["ne"] + 4 * i).value for i in range(4)]
+    pointers = {name: ctypes.c_void_p.from_address(at[name]).value or 0 for name in ("qpos", "qvel", "act",
+                                                                                   "efc_force")}
+    views = {name: getattr(data, name) for name in ("qpos", "qvel", "act", "efc_force")}
+    ok = (ints == [data.ne, data.nf, data.nl, data.nefc] and ctypes.c_double.from_address(at["time"]).value == data.time
+          and all(pointers[n] == v.ctypes.data for n, v in views.items() if v.size))   # (an empty view points anywhere)
+    origin = address(data)
+    return ConstraintFields(at["ne"] - origin, at["efc_force"] - origin) if ok else None
+
+
+@intrinsic
+def load_int(typingctx, addr):  # pragma: no cover - compiled
+    """The C ``int`` at an address (in compiled code only)."""
+    def codegen(context, builder, signature, args):
+        return builder.sext(builder.load(builder.inttoptr(args[0], ir.IntType(32).as_pointer())), ir.IntType(64))
+    return numba.types.int64(addr), codegen
+
+
+@intrinsic
+def load_word(typingctx, addr):  # pragma: no cover - compiled
+    """The 8-byte word (a pointer's value) at an address, as an integer (in compiled code only)."""
+    def codegen(context, builder, signature, args):
+        return builder.load(builder.inttoptr(args[0], ir.IntType(64).as_pointer()))
+    return numba.types.int64(addr), codegen
+
+
+@intrinsic
+def load_double(typingctx, addr):  # pragma: no cover - compiled
+    """The ``double`` at an address (in compiled code only)."""
+    def codegen(context, builder, signature, args):
+        return builder.load(builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
+    return numba.types.float64(addr), codegen

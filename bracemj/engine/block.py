@@ -73,6 +73,10 @@ class MjArrays(NamedTuple):
         act: (nu,) [A]; sensordata: (nsensordata,); qfrc_actuator: (nv,) [N m].
         warnings: ``warning.number`` (mjNWARNING,), a view of the data; baseline: the loop's counts
             at its last check (mjNWARNING,).
+        constraint: Where ``ne``, ``nf``, ``nl``, ``nefc`` and ``efc_force`` are in the data
+            (:class:`~bracemj.core.compat_compiled.ConstraintFields`), (2,) int64, for Eq. 1's
+            joint-side force; empty: the model has no joint-side rows.
+        side: (nv,) [N m]: the joint-side force of the last step (a scratch).
     """
 
     act: np.ndarray
@@ -80,6 +84,8 @@ class MjArrays(NamedTuple):
     qfrc_actuator: np.ndarray
     warnings: np.ndarray
     baseline: np.ndarray
+    constraint: np.ndarray
+    side: np.ndarray
 
 
 class BlockResult(NamedTuple):
@@ -141,11 +147,32 @@ def run_block(model, data, count, k0, i0, check_every, braced, mj, rec, time_s, 
         if braced:
             _copy(mj.sensordata, rec.sensors[r])
             _copy(mj.qfrc_actuator, rec.applied[r])
+            if mj.constraint.shape[0]:   # Eq. 1's applied torque: the motors' and the joint-side rows'
+                _add_joint_side(m, d, data, mj.constraint, mj.side, rec.applied[r])
         if check_every and (k0 + i + 1) % check_every == 0:
             for w in range(mj.warnings.shape[0]):
                 if mj.warnings[w] != mj.baseline[w]:
                     return i + 1, WARNED, clock[0]
     return count, DONE, clock[0]
+
+
+@numba.njit(**_JIT)
+def _add_joint_side(m, d, data, constraint, side, out):  # pragma: no cover - compiled
+    """out += the joint-side rows' generalized force [N m], as
+    :func:`bracemj.core.compat.joint_side_force` computes it: J^T f over the first ne + nf + nl
+    rows (``mj_mulJacTVec`` with the other rows' forces zero)."""
+    counts, nv = data + constraint[0], side.shape[0]
+    k, nefc = mjc.load_int(counts) + mjc.load_int(counts + 4) + mjc.load_int(counts + 8), mjc.load_int(counts + 12)
+    if k == 0:
+        for j in range(nv):
+            side[j] = 0.0
+    else:
+        force, rows = np.zeros(nefc), mjc.load_word(data + constraint[1])
+        for j in range(k):
+            force[j] = mjc.load_double(rows + 8 * j)
+        mjc.mj_mul_jac_t_vec(m, d, mjc.pointer(side.ctypes.data), mjc.pointer(force.ctypes.data))
+    for j in range(nv):
+        out[j] += side[j]
 
 
 @numba.njit(**_JIT)
@@ -170,6 +197,9 @@ class CompiledBlock:
         self._braced = loop.controller.p > 0 and record is not None
         self._loop, self._record, self._check_every = loop, record or _scratch(loop), check_every
         self._addresses = (mjc.address(m), mjc.address(d))
+        fields = mjc.constraint_fields(d) if compat.has_joint_side_rows(m) else None
+        self._side = (np.zeros(0, dtype=np.int64) if fields is None else np.array(fields, dtype=np.int64),
+                      np.zeros(m.nv))
         self._mj = (d.act, d.sensordata, d.qfrc_actuator, d.warning.number)
         self._entry = loop.compiled_entry   # (the one bound for the loop's arguments: binding again costs ~5 ms)
         #: One step into row 0, the arguments bound now (so the warning counts of now: for a block
@@ -179,7 +209,7 @@ class CompiledBlock:
 
     def _arguments(self, *, k0: int, i0: int, count: int) -> tuple:
         loop = self._loop
-        mj = MjArrays(*self._mj, loop.warning_baseline)
+        mj = MjArrays(*self._mj, loop.warning_baseline, *self._side)
         return (*self._addresses, count, k0, i0, self._check_every, self._braced, mj, self._record, 0.0,
                 *loop.compiled_step)
 
@@ -206,7 +236,7 @@ def bind_control(layout, arrays, params, gathered, out) -> Callable[..., tuple[i
         ``functools.partial``, no Python frame per call).
     """
     z = np.zeros
-    mj = MjArrays(z(0), z(0), z(0), z(0, dtype=np.int32), z(0, dtype=np.int32))
+    mj = MjArrays(z(0), z(0), z(0), z(0, dtype=np.int32), z(0, dtype=np.int32), z(0, dtype=np.int64), z(0))
     rec = BlockRecord(z(0, dtype=np.int64), z((0, 0), dtype=np.int64), z((0, 0)), z((0, 0)), z((0, 0)))
     lead = (0, 0, 0, 0, 0, 0, False, mj, rec)
     return functools.partial(bind(run_block, *lead, 0.0, layout, arrays, params, gathered, out), *lead)
@@ -214,7 +244,8 @@ def bind_control(layout, arrays, params, gathered, out) -> Callable[..., tuple[i
 
 def applies(loop) -> bool:
     """Whether a loop's steps can run as a compiled block: the compiled law on the plant's own data
-    (:attr:`~bracemj.engine.loop.ClosedLoop.compiled_step`) and no joint-side constraint rows (Eq. 1's
-    applied torque then needs :func:`bracemj.core.compat.joint_side_force`, which reads the
-    constraint rows through the Python bindings)."""
-    return loop.compiled_step is not None and not compat.has_joint_side_rows(loop.arm.model)
+    (:attr:`~bracemj.engine.loop.ClosedLoop.compiled_step`) and, where the model has joint-side
+    constraint rows (Eq. 1's applied torque, :func:`bracemj.core.compat.joint_side_force`), their
+    counts and forces found in ``mjData`` (:func:`bracemj.core.compat_compiled.constraint_fields`)."""
+    return loop.compiled_step is not None and (not compat.has_joint_side_rows(loop.arm.model)
+                                               or mjc.constraint_fields(loop.data) is not None)
