@@ -3,7 +3,8 @@
 bracemj targets MuJoCo >= 4.0.1 (``<dcmotor>`` with inductance, ``mj_jacDot``,
 ``mj_fullM(m, d, dst)``). Everything else in the package calls these wrappers, so a future
 signature change is mended here only. The MuJoCo functions compiled code calls (``mj_step1``,
-``mj_step2``, ``mj_getState`` by their C symbols) are in :mod:`bracemj.core.compat_compiled`.
+``mj_step2``, ``mj_getState``, ``mj_mulJacTVec`` by their C symbols) and the ``mjData`` fields it
+reads are in :mod:`bracemj.core.compat_compiled`.
 """
 
 from __future__ import annotations

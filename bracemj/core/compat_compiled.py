@@ -2,11 +2,16 @@
 :mod:`bracemj.engine.block`, beside :mod:`bracemj.core.compat` (which documents it).
 
 libmujoco, the library the ``mujoco`` package ships, is loaded into LLVM's symbol table when
-this module is imported, and :data:`mj_step1`, :data:`mj_step2` and :data:`mj_get_state` are
-numba's declarations of three of its functions (their C signatures of MuJoCo 4.0). A compiled
-function that calls them finds the symbols when numba loads it, from its cache too, so nothing
-of this process (no address) is baked into the cached code. The model and the data go in as
-their addresses (:func:`address`, an ``int``) and become pointers inside (:func:`pointer`).
+this module is imported, and :data:`mj_step1`, :data:`mj_step2`, :data:`mj_get_state` and
+:data:`mj_mul_jac_t_vec` are numba's declarations of four of its functions (their C signatures
+of MuJoCo 4.0). A compiled function that calls them finds the symbols when numba loads it, from
+its cache too, so nothing of this process (no address) is baked into the cached code. The model
+and the data go in as their addresses (:func:`address`, an ``int``) and become pointers inside
+(:func:`pointer`). What the bindings give as scalars, a step's constraint counts and the
+``efc_force`` pointer, compiled code reads from the struct (:func:`load_int`,
+:func:`load_word`, :func:`load_double`) at offsets laid out from MuJoCo's own declaration of
+``mjData`` and checked against the bindings (:func:`constraint_fields`; None, and the Python
+path, where they disagree).
 
 **MuJoCo's errors.** The Python bindings turn ``mju_error`` into ``mujoco.FatalError``; a call
 from compiled code cannot: MuJoCo's default handler prints ``ERROR: ...`` and ends the process

@@ -8,7 +8,8 @@ that hands over its buffers (:class:`BlockRecord`; :class:`bracemj.engine.simula
 Each step is the Python path's, in its order: ``mj_step1``; the law at ``data.time`` with ``ctrl``
 set where rank(B) = p; ``mj_step2``; then the record: the loop's record row (state, command, B,
 a, A), the motors' current ``act`` after the step and, with braces, ``sensordata`` and
-``qfrc_actuator``. MuJoCo's warning counters are compared with the loop's every
+``qfrc_actuator`` plus the joint-side rows' force (Eq. 1's applied torque, as
+:func:`bracemj.core.compat.joint_side_force` computes it). MuJoCo's warning counters are compared with the loop's every
 :data:`~bracemj.engine.loop.CHECK_EVERY_STEPS` steps of the run, as the driver does; the block
 ends early at a check that finds a warning (:data:`WARNED`) or at a step whose B lost its rank
 (:data:`LOST`: after that step's ``mj_step1`` and law, before its ``mj_step2``, unrecorded), so
