@@ -26,6 +26,7 @@ GIL (numba's ``nogil``): the bindings' callback is called all the same (tests/te
 from __future__ import annotations
 
 import ctypes
+import functools
 import glob
 import math
 import os
@@ -35,7 +36,6 @@ import llvmlite.binding as llvm
 import mujoco
 import numba
 from llvmlite import ir
-from mujoco.introspect import ast_nodes, structs
 from numba.core import cgutils
 from numba.extending import intrinsic
 
@@ -101,6 +101,8 @@ class ConstraintFields(NamedTuple):
 
 def _bytes(t) -> tuple[int, int]:
     """(size, alignment) [bytes] of an introspected C type of ``mjData``'s header."""
+    from mujoco.introspect import ast_nodes
+
     if isinstance(t, ast_nodes.PointerType):
         return 8, 8
     if isinstance(t, ast_nodes.ArrayType):
@@ -108,7 +110,9 @@ def _bytes(t) -> tuple[int, int]:
         return size * math.prod(t.extents), align
     if t.name in _SCALAR_BYTES:
         return _SCALAR_BYTES[t.name], _SCALAR_BYTES[t.name]
-    end, align = _layout(structs.STRUCTS[t.name].fields, until=None)
+    from mujoco.introspect import structs as declared
+
+    end, align = _layout(declared.STRUCTS[t.name].fields, until=None)
     return -(-end // align) * align, align
 
 
@@ -124,6 +128,23 @@ def _layout(fields, *, until: str | None) -> tuple[int, int]:
     return offset, largest
 
 
+@functools.cache
+def _offsets() -> dict[str, int] | None:
+    """The fields :func:`constraint_fields` reads, by offset from ``mjData.warning`` [bytes], and
+    ``number``'s in ``mjWarningStat``; None where the declaration cannot be laid out here."""
+    try:
+        from mujoco.introspect import structs as declared
+
+        fields = declared.STRUCTS["mjData"].fields
+        start = [f.name for f in fields].index("warning")
+        rel = {name: _layout(fields[start:], until=name)[0] for name in ("ne", "time", "qpos", "qvel", "act",
+                                                                         "efc_force")}
+        rel["number"] = _layout(declared.STRUCTS["mjWarningStat"].fields, until="number")[0]
+    except (ImportError, KeyError, AttributeError, ValueError):
+        return None
+    return rel
+
+
 def constraint_fields(data: mujoco.MjData) -> ConstraintFields | None:
     """:class:`ConstraintFields` of this MuJoCo's ``mjData``, laid out from its introspected
     declaration (``mujoco.introspect``) after the ``warning`` array (whose address the bindings
@@ -131,16 +152,10 @@ def constraint_fields(data: mujoco.MjData) -> ConstraintFields | None:
     ``time`` and the ``qpos``, ``qvel``, ``act`` and ``efc_force`` pointers. None where the
     declaration has a type this layout does not know or any check fails (the caller then reads
     them through the bindings)."""
-    fields = structs.STRUCTS["mjData"].fields
-    names = [f.name for f in fields]
-    start = names.index("warning")
-    try:
-        rel = {name: _layout(fields[start:], until=name)[0] for name in ("ne", "time", "qpos", "qvel", "act",
-                                                                         "efc_force")}
-    except (KeyError, AttributeError):
+    rel = _offsets()
+    if rel is None:
         return None
-    number = ctypes.sizeof(ctypes.c_int) * [f.name for f in structs.STRUCTS["mjWarningStat"].fields].index("number")
-    base = data.warning.number.ctypes.data - number   # &data->warning[0]
+    base = data.warning.number.ctypes.data - rel["number"]   # &data->warning[0]
     at = {name: base + off for name, off in rel.items()}
     ints = [ctypes.c_int.from_address(at["ne"] + 4 * i).value for i in range(4)]
     pointers = {name: ctypes.c_void_p.from_address(at[name]).value or 0 for name in ("qpos", "qvel", "act",
