@@ -9,12 +9,13 @@ Each step is the Python path's, in its order: ``mj_step1``; the law at ``data.ti
 set where rank(B) = p; ``mj_step2``; then the record: the loop's record row (state, command, B,
 a, A), the motors' current ``act`` after the step and, with braces, ``sensordata`` and
 ``qfrc_actuator`` plus the joint-side rows' force (Eq. 1's applied torque, as
-:func:`bracemj.core.compat.joint_side_force` computes it). MuJoCo's warning counters are compared with the loop's every
-:data:`~bracemj.engine.loop.CHECK_EVERY_STEPS` steps of the run, as the driver does; the block
-ends early at a check that finds a warning (:data:`WARNED`) or at a step whose B lost its rank
-(:data:`LOST`: after that step's ``mj_step1`` and law, before its ``mj_step2``, unrecorded), so
-that the driver raises the error of the Python path at the same step and time. The MuJoCo calls
-are C calls (:mod:`bracemj.core.compat_compiled`, which says what an ``mju_error`` does there).
+:func:`bracemj.core.compat.joint_side_force` computes it). MuJoCo's warning counters are
+compared with the loop's every :data:`~bracemj.engine.loop.CHECK_EVERY_STEPS` steps of the run,
+as the driver does; the block ends early at a check that finds a warning (:data:`WARNED`) or
+at a step whose B lost its rank (:data:`LOST`: after that step's ``mj_step1`` and law, before
+its ``mj_step2``, unrecorded), so that the driver raises the error of the Python path at the same
+step and time. The MuJoCo calls are C calls (:mod:`bracemj.core.compat_compiled`, which says
+what an ``mju_error`` does there).
 """
 
 from __future__ import annotations
