@@ -247,11 +247,8 @@ class ClosedLoop:
         the compiled law on the plant's own data one compiled call
         (:class:`~bracemj.engine.block.CompiledBlock`, one step, no warning check: the driver's)."""
         if self._one_step is not None:
-            _, status, self._time_s = self._one_step.step()
-            self._last_state = None
-            if status == block.LOST:
-                self._lost(self._fused_command)
-            self.command = self._fused_command
+            steps, status, time_s = self._one_step.step()
+            self.took_steps(steps, status=status, time_s=time_s)
             return self.command
         m, d = self.arm.model, self.data
         mujoco.mj_step1(m, d)
