@@ -108,7 +108,8 @@ def test_constraint_fields_are_the_bindings_counts_and_forces():
         fields = compat_compiled.constraint_fields(d)
         assert fields is not None
         base = compat_compiled.address(d)
-        counts = [ctypes.c_int.from_address(base + fields.counts + 4 * i).value for i in range(4)]
+        counts = [ctypes.c_int.from_address(base + fields.counts + ctypes.sizeof(ctypes.c_int) * i).value
+                  for i in range(4)]
         assert counts == [d.ne, d.nf, d.nl, d.nefc]
         rows = ctypes.c_void_p.from_address(base + fields.efc_force).value
         if d.nefc:

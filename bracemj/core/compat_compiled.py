@@ -83,6 +83,8 @@ def address(obj: mujoco.MjModel | mujoco.MjData) -> int:
     return int(obj._address)
 
 
+#: Bytes of a C ``int`` (the step's constraint counts) and of an ``mjtNum`` (a constraint row's force).
+INT_BYTES, NUM_BYTES = ctypes.sizeof(ctypes.c_int), ctypes.sizeof(ctypes.c_double)
 #: Bytes of the C scalar types in ``mjData``'s header (x86-64 and arm64 alike).
 _SCALAR_BYTES = {"int": 4, "mjtBool": 1, "mjtNum": 8, "mjtSize": 8, "size_t": 8, "uintptr_t": 8}
 
@@ -157,7 +159,7 @@ def constraint_fields(data: mujoco.MjData) -> ConstraintFields | None:
         return None
     base = data.warning.number.ctypes.data - rel["number"]   # &data->warning[0]
     at = {name: base + off for name, off in rel.items()}
-    ints = [ctypes.c_int.from_address(at["ne"] + 4 * i).value for i in range(4)]
+    ints = [ctypes.c_int.from_address(at["ne"] + INT_BYTES * i).value for i in range(4)]
     pointers = {name: ctypes.c_void_p.from_address(at[name]).value or 0 for name in ("qpos", "qvel", "act",
                                                                                    "efc_force")}
     views = {name: getattr(data, name) for name in ("qpos", "qvel", "act", "efc_force")}

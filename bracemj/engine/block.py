@@ -163,15 +163,16 @@ def _add_joint_side(m, d, data, constraint, side, out):  # pragma: no cover - co
     """out += the joint-side rows' generalized force [N m], as
     :func:`bracemj.core.compat.joint_side_force` computes it: J^T f over the first ne + nf + nl
     rows (``mj_mulJacTVec`` with the other rows' forces zero)."""
-    counts, nv = data + constraint[0], side.shape[0]
-    k, nefc = mjc.load_int(counts) + mjc.load_int(counts + 4) + mjc.load_int(counts + 8), mjc.load_int(counts + 12)
+    counts, nv, c = data + constraint[0], side.shape[0], mjc.INT_BYTES
+    k = mjc.load_int(counts) + mjc.load_int(counts + c) + mjc.load_int(counts + 2 * c)   # ne + nf + nl
+    nefc = mjc.load_int(counts + 3 * c)
     if k == 0:
         for j in range(nv):
             side[j] = 0.0
     else:
         force, rows = np.zeros(nefc), mjc.load_word(data + constraint[1])
         for j in range(k):
-            force[j] = mjc.load_double(rows + 8 * j)
+            force[j] = mjc.load_double(rows + mjc.NUM_BYTES * j)
         mjc.mj_mul_jac_t_vec(m, d, mjc.pointer(side.ctypes.data), mjc.pointer(force.ctypes.data))
     for j in range(nv):
         out[j] += side[j]
