@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import mujoco
+import numba
 import numpy as np
 
-from bracemj.core import compat
+from bracemj.core import compat, compat_compiled
 
 #: A chain with every kind of constraint row: an equality (joint coupling), dry friction, a
 #: limit it runs into, and a contact of its tip with the floor.
@@ -57,3 +58,62 @@ def test_joint_side_force_is_the_sum_over_the_non_contact_rows():
     assert {int(mujoco.mjtConstraint.mjCNSTR_EQUALITY), int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF),
             int(mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT)} <= seen
     assert seen & contact_types
+
+
+@numba.njit
+def _c_steps(model, data, count, clock):
+    """``count`` steps by C calls (bracemj.core.compat_compiled), the time read by mj_getState after each."""
+    m, d = compat_compiled.pointer(model), compat_compiled.pointer(data)
+    for i in range(count):
+        compat_compiled.mj_step1(m, d)
+        compat_compiled.mj_step2(m, d)
+        compat_compiled.mj_get_state(m, d, compat_compiled.pointer(clock[i:].ctypes.data), compat_compiled.STATE_TIME)
+
+
+def test_compiled_mj_step_is_the_bindings_step_bit_for_bit():
+    """mj_step1 + mj_step2 called from compiled code and through the Python bindings, from one state
+    over a run that meets every kind of constraint row: the full physics state, the accelerations and
+    the constraint forces equal bit for bit after every step, and mj_getState's time is data.time."""
+    m = mujoco.MjModel.from_xml_string(CHAIN)
+    a, b = mujoco.MjData(m), mujoco.MjData(m)
+    spec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state_a, state_b = np.empty(mujoco.mj_stateSize(m, spec)), np.empty(mujoco.mj_stateSize(m, spec))
+    clock = np.full(1, np.nan)
+    nefc = set()
+    for _ in range(600):
+        _c_steps(compat_compiled.address(m), compat_compiled.address(a), 1, clock)
+        mujoco.mj_step1(m, b)
+        mujoco.mj_step2(m, b)
+        mujoco.mj_getState(m, a, state_a, spec)
+        mujoco.mj_getState(m, b, state_b, spec)
+        np.testing.assert_array_equal(state_a, state_b, strict=True)
+        np.testing.assert_array_equal(a.qacc, b.qacc, strict=True)
+        np.testing.assert_array_equal(a.efc_force, b.efc_force, strict=True)
+        assert clock[0] == a.time == b.time
+        nefc.add(int(a.nefc))
+    assert max(nefc) > 0   # (constraint rows were met)
+
+
+def test_constraint_fields_are_the_bindings_counts_and_forces():
+    """Along the chain's run (equality, friction, limit and contact rows come and go): the counts and
+    the efc_force rows read at constraint_fields' offsets equal the bindings' ne, nf, nl, nefc and
+    efc_force after every step (read with ctypes, independently of the compiled loads)."""
+    import ctypes
+
+    m = mujoco.MjModel.from_xml_string(CHAIN)
+    d = mujoco.MjData(m)
+    seen = set()
+    for _ in range(600):
+        mujoco.mj_step(m, d)
+        fields = compat_compiled.constraint_fields(d)
+        assert fields is not None
+        base = compat_compiled.address(d)
+        counts = [ctypes.c_int.from_address(base + fields.counts + ctypes.sizeof(ctypes.c_int) * i).value
+                  for i in range(4)]
+        assert counts == [d.ne, d.nf, d.nl, d.nefc]
+        rows = ctypes.c_void_p.from_address(base + fields.efc_force).value
+        if d.nefc:
+            forces = np.ctypeslib.as_array((ctypes.c_double * d.nefc).from_address(rows))
+            np.testing.assert_array_equal(forces, d.efc_force, strict=True)
+        seen.add((d.ne > 0, d.nf > 0, d.nl > 0, d.nefc > d.ne + d.nf + d.nl))
+    assert (True, True, True, True) in seen   # every kind of row at once

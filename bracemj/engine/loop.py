@@ -32,13 +32,13 @@ import numpy as np
 from bracemj.core import compat
 from bracemj.core.case import Case
 from bracemj.core.model import Arm
-from bracemj.engine import kernels_step
+from bracemj.engine import block
 from bracemj.engine.measured import MeasuredSide
 from bracemj.engine.observer import ForceObserver
 from bracemj.engine.state import GatheredState, data_arrays, state_layout
 from bracemj.errors import CaseError, ControllabilityLost, ModelError, SimulationDiverged
 from bracemj.law.build import brace_site_ids, initial_data, make_controller
-from bracemj.law.compiled import LawOut, bind
+from bracemj.law.compiled import LawOut
 from bracemj.law.controller import Command, PaperController, State, eq1_normal_force
 
 #: The trailing "Time = 0.0200." of MuJoCo's warning texts.
@@ -81,8 +81,8 @@ class ClosedLoop:
         if self.measured is not None and self._layout is None:
             raise CaseError("[plant], [model] and [sensors] need hinge and slide joints (the compiled step)")
         self._data_arrays = data_arrays(self.data if self.measured is None else self.measured.data)
-        self.controller = make_controller([case], [arm.controller_arm]) if controller is None else controller
         self._warnings = compat.warning_counts(self.data)
+        self.controller = make_controller([case], [arm.controller_arm]) if controller is None else controller
         self._braced_controller = self.controller
         self._own_model = False
         self._surface_affinity = m.geom_conaffinity.copy()
@@ -119,6 +119,38 @@ class ClosedLoop:
                                      g.current)
         return self._last_state
 
+    @property
+    def compiled_step(self) -> tuple | None:
+        """The arguments of :func:`bracemj.engine.kernels_step.control_step` where the law runs
+        compiled on the plant's own data (the ideal robot), bound once; None otherwise (a robot
+        that is not its model, another law, ball or free joints)."""
+        return self._fused if self.measured is None else None
+
+    @property
+    def compiled_entry(self):
+        """numba's entry point of :func:`bracemj.engine.block.run_block` for :attr:`compiled_step`'s
+        types, bound once (None where :attr:`compiled_step` is)."""
+        return None if self.compiled_step is None else self._step_law.func
+
+    @property
+    def warning_baseline(self) -> np.ndarray:
+        """MuJoCo's warning counts at the last :meth:`check` (or reset) that passed."""
+        return self._warnings
+
+    def took_steps(self, steps: int, *, status: int, time_s: float) -> None:
+        """After ``steps`` steps taken by a compiled block (:func:`bracemj.engine.block.run_block`,
+        its ``status`` and the time of the law's last state [s]): the command and its time are the
+        last step's, as :meth:`control` leaves them.
+
+        Raises:
+            ControllabilityLost: The block ended at a step whose B lost its rank.
+        """
+        self._time_s, self._last_state = time_s, None
+        if steps:
+            self.command = self._fused_command
+        if status == block.LOST:
+            self._lost(self._fused_command)
+
     def record_dtype(self) -> np.dtype:
         """The structured row of :attr:`record` for the current controller (p braces under control)."""
         m, p = self.arm.model, self.controller.p
@@ -143,7 +175,7 @@ class ClosedLoop:
         self.record = r = np.zeros(1, dtype=self.record_dtype())
         #: The record's views the measured loop writes the plant's truth into (q, qvel, voltage, sites, target).
         self._truth = tuple(r[name][0] for name in ("q", "qvel", "voltage", "sites", "target"))
-        self._fused = None
+        self._fused = self._one_step = None
         if self._layout is None or not isinstance(ctl, PaperController):  # (not another law)
             return
         self._fused_command = Command(r["torque"], r["voltage"], r["B"], r["a"], r["A"], r["rank"], r["target"],
@@ -153,7 +185,9 @@ class ClosedLoop:
                                        np.zeros((1, ns, 3)), np.zeros((1, m.na)))
         out = LawOut(r["torque"], r["voltage"], r["target"], r["err"], r["B"], r["a"], r["A"], r["rank"])
         self._fused = (self._layout, self._data_arrays, ctl.params, self._gathered, out)
-        self._step_law = bind(kernels_step.control_step, float(self.data.time), *self._fused)
+        self._step_law = block.bind_control(*self._fused)
+        #: :meth:`step` as one compiled call (mj_step1, the law, mj_step2) where the law reads the plant's data.
+        self._one_step = None if self.measured is not None else block.CompiledBlock(self, record=None, check_every=0)
 
     def _solve(self, rows: np.ndarray) -> np.ndarray:
         """M^-1 applied to rows (1, k, nv) with MuJoCo's factorization of the current state."""
@@ -211,7 +245,13 @@ class ClosedLoop:
             self.observer.reset()
 
     def step(self) -> Command:
-        """One physics step with the voltage computed at the current state (:meth:`control`)."""
+        """One physics step with the voltage computed at the current state (:meth:`control`); for
+        the compiled law on the plant's own data one compiled call
+        (:class:`~bracemj.engine.block.CompiledBlock`, one step, no warning check: the driver's)."""
+        if self._one_step is not None:
+            steps, status, time_s = self._one_step.step()
+            self.took_steps(steps, status=status, time_s=time_s)
+            return self.command
         m, d = self.arm.model, self.data
         mujoco.mj_step1(m, d)
         cmd = self.control()
@@ -234,7 +274,7 @@ class ClosedLoop:
         d = self.data
         self._time_s = t = d.time
         if self._fused is not None:
-            lost = self._step_law(t, *self._fused)   # (sets ctrl where rank(B) = p)
+            lost = self._step_law(t, *self._fused)[0]   # (sets ctrl where rank(B) = p)
             self._last_state, cmd = None, self._fused_command
         else:
             self._last_state = state = self.state()
@@ -258,7 +298,7 @@ class ClosedLoop:
             if self.observer is not None:
                 self.observer.update(side.measurement.current_A)
             self._time_s = t = side.data.time
-            if self._step_law(t, *self._fused):
+            if self._step_law(t, *self._fused)[0]:
                 self._lost(self._fused_command)
             d.ctrl[:] = side.hold.push(side.data.ctrl)
             self.command = self._fused_command
