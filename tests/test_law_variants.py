@@ -26,15 +26,15 @@ import json, sys
 import numba
 from bracemj.core.case import load_case
 from bracemj.core.model import build_model
-from bracemj.engine import kernels_step
+from bracemj.engine import block, kernels_step
 from bracemj.engine.loop import ClosedLoop
-from bracemj.law import compiled, kernels
+from bracemj.law import compiled, contact, kernels
 
 counts = []
 for name in sys.argv[1:]:
     case = load_case(name)
     ClosedLoop(build_model(case), case)
-    counts.append({f"{m.__name__}.{k}": len(d.signatures) for m in (kernels, compiled, kernels_step)
+    counts.append({f"{m.__name__}.{k}": len(d.signatures) for m in (kernels, compiled, contact, kernels_step, block)
                    for k, d in vars(m).items() if isinstance(d, numba.core.registry.CPUDispatcher)})
 print(json.dumps(counts))
 """
@@ -44,7 +44,7 @@ _NOT_IN_PAPER = ("bracemj.law.kernels.curved_task_terms", "bracemj.law.kernels.s
                  "bracemj.law.kernels.posture_torque", "bracemj.law.kernels.null_space_torque",
                  "bracemj.law.kernels.dry_friction", "bracemj.law.kernels.tangent_rows",
                  "bracemj.law.kernels.contact_targets", "bracemj.law.kernels.normal_schur",
-                 "bracemj.law.compiled._contact_torque")
+                 "bracemj.law.compiled._contact_torque", "bracemj.law.contact.current_loop_voltage")
 #: Of those, what the panda's case uses: every one but the curved tasks'.
 _IN_PANDA = _NOT_IN_PAPER[2:]
 
@@ -60,7 +60,8 @@ def counts(tmp_path_factory) -> list[dict[str, int]]:
 
 def test_paper_case_compiles_one_step_and_none_of_the_parts_it_does_not_use(counts):
     paper = counts[0]
-    assert paper["bracemj.engine.kernels_step.control_step"] == 1
+    assert paper["bracemj.engine.block.run_block"] == 1   # the law's one entry point
+    assert paper["bracemj.engine.kernels_step.control_step"] == 0   # inlined into it, not compiled apart
     assert paper["bracemj.law.kernels.force_law"] == 1
     assert paper["bracemj.law.kernels.task_terms"] == 1
     assert {name: paper[name] for name in _NOT_IN_PAPER} == dict.fromkeys(_NOT_IN_PAPER, 0)
@@ -68,7 +69,7 @@ def test_paper_case_compiles_one_step_and_none_of_the_parts_it_does_not_use(coun
 
 def test_contact_law_and_dry_friction_compile_when_a_case_uses_them_with_the_same_force_law(counts):
     panda = counts[1]
-    assert panda["bracemj.engine.kernels_step.control_step"] == 2   # the paper's and the panda's
+    assert panda["bracemj.engine.block.run_block"] == 2   # the paper's and the panda's
     assert {name: panda[name] for name in _IN_PANDA} == dict.fromkeys(_IN_PANDA, 1)
     assert panda["bracemj.law.kernels.curved_task_terms"] == 0
     assert panda["bracemj.law.kernels.force_law"] == 1   # both force laws call it with the same types
