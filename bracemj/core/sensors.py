@@ -38,6 +38,7 @@ from typing import Any, NamedTuple
 import numba
 import numpy as np
 
+from bracemj.core.jit import JIT_OPTIONS
 from bracemj.core.tables import dataclass_from_table, number, whole
 from bracemj.errors import CaseError, ModelError
 
@@ -225,7 +226,7 @@ class SensorChain:
         return Measurement(q_rad=out[0], qdot_rad_per_s=out[1], current_A=out[2])
 
 
-@numba.njit(cache=True, error_model="numpy", nogil=True)
+@numba.njit(**JIT_OPTIONS)
 def read_sensors(q, current, plant_qdot, noise, counts_per_rad, resolution_rad, noise_A, step_A, alpha, period_s,
                  differenced, first, q_prev, qdot, out):  # pragma: no cover - compiled
     """One period's readings into ``out`` (3, n): angle [rad], velocity [rad/s], current [A]

@@ -30,9 +30,11 @@ from numba.core import types
 from numba.core.imputils import impl_ret_borrowed
 from numba.extending import intrinsic
 
+from bracemj.core.jit import JIT_OPTIONS
+
 #: Compiled once and cached on disk; float division by zero gives inf/NaN as in numpy (a
 #: brace whose B row vanishes is caught by the rank, not by an exception).
-_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+_JIT = JIT_OPTIONS
 
 
 @intrinsic
