@@ -36,7 +36,7 @@ from bracemj.core.energy import step_energy
 from bracemj.validate.common import RUNS, Check, Plot, Section, Table, figure_png, new_figure
 from bracemj.validate.trace import Trace, record
 
-#: The issue's closure bound: each balance within 0.5 % of its input.
+#: The closure bound: each balance within 0.5 % of its input.
 CLOSURE_TOL = 5e-3
 
 #: Exact motor balance: per-step round-off (~1e-16 x |v I h|) summed over the run stays far
