@@ -63,7 +63,12 @@ _SOLIMP_SHAPE = (0.001, 0.5, 2.0)
 
 def build_validation_arm(case: Case, *, contact: ContactParams | None = None) -> Arm:
     """The case's arm (:func:`bracemj.core.model.build_model`), optionally with other contact
-    parameters, with MuJoCo's energy computation on.
+    parameters, with MuJoCo's energy computation on and its constraint solver run to convergence
+    (``opt.tolerance`` = 0: the solver stops when an iteration no longer improves, or at the
+    model's iteration limit). The checks compare closed forms with MuJoCo's solution; a solver
+    stopped at the default tolerance 1e-8 of its cost improvement leaves the forces off by what
+    it did not converge (the Panda's rebuilt contact force by 8e-4 N against the 1e-9 N bound;
+    3.6e-13 N converged), an error of the solver, not of the physics the checks test.
 
     Args:
         case: What to run.
@@ -81,6 +86,7 @@ def build_validation_arm(case: Case, *, contact: ContactParams | None = None) ->
                 m.geom_solref[g] = (contact.timeconst_s, contact.dampratio)
                 m.geom_solimp[g] = (*contact.impedance, *_SOLIMP_SHAPE)
     compat.enable_energy(m)
+    m.opt.tolerance = 0.0
     return arm
 
 
