@@ -139,7 +139,7 @@ def test_gears_follow_the_case_files_rule(name):
     np.testing.assert_array_equal([case.motor(i).gear for i in range(m.nv)], expected)
 
 
-# --- validate on the UR5 (issue 16: validate --quick passes) ----------------------------------
+# --- validate on the UR5 and the Panda (validate --quick passes) -------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -191,3 +191,18 @@ def test_ur5_has_no_step_part_and_its_timestep_checks_are_reported(ur5_validatio
     for name in ("soft.timestep.monotone_ratio", "soft.timestep.slope_error"):
         assert checks[name].tolerance is None
 
+
+
+def test_panda_validate_quick_passes_with_the_solver_converged():
+    """The Panda's rebuilt contact forces, (A + R)^-1 (a_ref - J qacc_smooth), equal MuJoCo's to the
+    1e-9 N bound once the solver runs to convergence (validate sets opt.tolerance = 0; at MuJoCo's
+    default 1e-8 they were 8e-4 N off), and every other check passes."""
+    from bracemj.validate import suite
+    from bracemj.validate.trace import build_validation_arm
+
+    case = load_case("panda")
+    assert build_validation_arm(case).model.opt.tolerance == 0.0
+    sections, _ = suite.run_all(case, quick=True)
+    checks = {c.name: c for s in sections for c in s.checks}
+    assert [n for n, c in checks.items() if c.passed is False] == []
+    assert any(n.startswith("soft.reconstruction.") for n in checks)
