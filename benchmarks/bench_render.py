@@ -7,7 +7,7 @@ drawing and reading back the clip's frames' states (q into MjData, ``mj_forward`
 ``update_scene``, ``render``, which also flips the picture as bracemj's frames are) at the same
 size with the same quality flags and free camera in this process, with its default rasterizer
 threads; no overlays, no encoder. Against it, timed interleaved, median of ``--repeats`` (the
-machine may be shared, so the ratios are the figures to compare; issue 12: goal <= 1.0, bar <= 1.3):
+machine may be shared, so the ratios are the figures to compare; goal <= 1.0, bar <= 1.3):
 
 - "command": ``python -m bracemj render --from DIR`` as a new process, start-up (Python, imports,
   the OpenGL probe, the workers, ffmpeg) included;

@@ -20,7 +20,7 @@ the per-step path of the viewer and the online runs); the run driver with the re
 steps, :mod:`bracemj.engine.block`, with the recording); then ``simulate`` (the block
 reductions into the summary and the series on top).
 
-``--sensors`` (issue 17): the case as given (default ``paper-real``: its plant, model and
+``--sensors``: the case as given (default ``paper-real``: its plant, model and
 sensors with a 1 kHz controller) against the same case with ideal sensors (its ``[sensors]``
 table removed; the controller still runs on its own model's MjData when the model is not the
 plant), and both against the bare stepping, interleaved in one process; the ratio "with / without

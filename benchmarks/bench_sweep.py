@@ -36,8 +36,8 @@ Run::
     python benchmarks/bench_sweep.py --grid paper --duration 5
     python benchmarks/bench_sweep.py --end-to-end --grid paper --repeats 2
 
-The issues' targets: a ratio of at most 1.4 for the paper grid (issue 8), 1.5 for the pusher's
-(issue 9); end to end (issue 15) 1.2 for the paper's grid through the CLI, 1.5 for the pusher's.
+The targets (docs/benchmarks.md): a ratio of at most 1.4 for the paper grid, 1.5 for the pusher's;
+end to end 1.2 for the paper's grid through the CLI, 1.5 for the pusher's.
 """
 
 from __future__ import annotations

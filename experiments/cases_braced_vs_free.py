@@ -1,4 +1,4 @@
-"""The shipped cases beside ``paper``, braced against free (issue 8, item 6).
+"""The shipped cases beside ``paper``, braced against free.
 
 For each case (default: ``six-link-two-braces``, ``incline``, ``drum``) three runs of the
 case's duration (30 s): braced with the case's own friction, braced on frictionless surfaces

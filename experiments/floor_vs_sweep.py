@@ -1,5 +1,5 @@
 """The energy floor over the bracing positions beside the paper's and the optimal controller's
-sweeps (issue 11).
+sweeps.
 
 For each curve (a centre and a hand load) and each bracing position of the paper's grid
 (0.20 ... 1.00 m), runs the paper's controller and ``--controller optimal`` for 30 s with the

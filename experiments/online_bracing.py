@@ -1,4 +1,4 @@
-"""Issue 10: the bracing position optimized while the arm runs, against the offline optimum.
+"""The bracing position optimized while the arm runs, against the offline optimum.
 
 The paper's arm, centre B (0.9, 0.5) m, brace starting at y = 0.25 m:
 
@@ -38,12 +38,12 @@ from bracemj.online.load_schedule import LoadSchedule
 from bracemj.online.optimizers import Planned, parabola_vertex
 from bracemj.online.run import OnlineResult, run_online
 
-START_Y_M = 0.25            # the issue's starting brace
+START_Y_M = 0.25            # the starting brace of docs/online.md
 GRID_Y_M = np.round(np.arange(0.20, 1.0001, 0.05), 3)   # the paper's Fig. 9 grid
 LOADS_KG = (0.0, 1.2)
 SWITCH_S, HEAVY_KG = 40.0, 1.2
 SHORT_S, LONG_S = 60.0, 120.0
-BRACE_TOL_M = 0.05          # the issue's bound on the final brace
+BRACE_TOL_M = 0.05          # the bound on the final brace (docs/online.md)
 ENERGY_TOL = 0.03           # ... on the last period's energy
 LOAD_TOL = 0.05             # ... on the load estimate
 SHARE_MIN = 0.90            # ... on the captured share (look-ahead)

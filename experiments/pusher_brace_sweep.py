@@ -1,5 +1,5 @@
 """Where the pusher's elbow should brace relative to its hand's circle: a 2-D energy map and
-its optimum (issue 9, item 4; the paper's Figs. 10-16 for a 3-D arm).
+its optimum (the paper's Figs. 10-16 for a 3-D arm).
 
 Why the grid is not one of elbow targets (x, y) on the table: the elbow is 0.4 m from the
 shoulder-lift joint, so it meets the table only on one circle about the vertical pan axis,

@@ -1,4 +1,4 @@
-"""Gymnasium's 7-dof pusher braced on its table against the same arm free (issue 9, items 1 and 3).
+"""Gymnasium's 7-dof pusher braced on its table against the same arm free.
 
 Derivation of the case's numbers (``bracemj/cases/pusher.toml``), from the compiled model:
 

@@ -1,4 +1,4 @@
-"""The readings study (issue 11): the paper's controller under each alternative reading of
+"""The readings study: the paper's controller under each alternative reading of
 what the paper leaves open, with the energy floor of each reading beside it.
 
 Readings (:data:`READINGS`; the project's defaults do not change, this is an explanation):

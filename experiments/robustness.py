@@ -1,5 +1,5 @@
 """What each error of a real robot, alone, does to the brace force, the hand error and the energy
-(issue 17, docs/robustness.md).
+(docs/robustness.md).
 
 Runs the paper case (``paper``) with one ``[plant]`` or ``[sensors]`` key set at a time over a
 realistic range (the ranges bracket ``paper-real``'s values, docs/robot.md), each run

@@ -1,4 +1,4 @@
-"""What the ``paper-real`` sensors make of the exact paper run (issue 17, docs/robot.md).
+"""What the ``paper-real`` sensors make of the exact paper run (docs/robot.md).
 
 Runs the paper case with the plant's exact state (today's run), then feeds every recorded
 sample (one per physics step, 1 kHz) through :class:`bracemj.core.sensors.SensorChain` with the

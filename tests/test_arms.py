@@ -1,4 +1,4 @@
-"""The shipped industrial arms (issue 16, item 8): ``ur5`` and ``panda``, read from the URDFs
+"""The shipped industrial arms: ``ur5`` and ``panda``, read from the URDFs
 of the installed example-robot-data package. Checked against independent computations: the
 joints' dry friction, damping and armature against the published numbers (Gaz et al. 2019's
 phi1 / 2 for the Panda, mujoco_menagerie's armature and damping), the locked fingers against

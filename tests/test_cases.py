@@ -1,9 +1,9 @@
-"""The shipped cases beside ``paper`` (issue 8, item 6): ``six-link-two-braces``, ``incline``
+"""The shipped cases beside ``paper``: ``six-link-two-braces``, ``incline``
 and ``drum``.
 
 Every shipped case file loads, builds and steps without a MuJoCo warning; each new case's
 geometry is what its file's comments say (checked with NumPy and MuJoCo's kinematics, not
-with the case's own code); and on frictionless surfaces each meets the issue's force figures.
+with the case's own code); and on frictionless surfaces each meets the acceptance force figures.
 The force runs last 3 s of settling plus one period of the hand's circle (13 s, not the
 cases' 30 s): the "after 3 s" mean is then over one whole circle, as over the full run,
 where a part of a circle would weigh the back-EMF's phase-dependent share unevenly.
@@ -30,11 +30,11 @@ SHIPPED = {"paper", "paper-real", "six-link-two-braces", "incline", "drum", "pus
 NEW = ("six-link-two-braces", "incline", "drum")
 #: Steps of the smoke run of every case.
 SMOKE_STEPS = 100
-#: Eq. 1 against MuJoCo on a frictionless surface, as a fraction of f_nd (the issue's bound):
+#: Eq. 1 against MuJoCo on a frictionless surface, as a fraction of f_nd (the acceptance bound):
 #: Eq. 1 is exact for a rigid surface; what is left is the surface's softness and the implicit
 #: step's h D term (docs/validation.md: 1.4e-4 f_nd for the paper's arm at h = 1 ms).
 EQ1_FRACTION_TOL = 1e-3
-#: |mean f_n - f_nd| after 3 s (the issue's bound) [N]: the motors' lag L/R and back-EMF make
+#: |mean f_n - f_nd| after 3 s (the acceptance bound) [N]: the motors' lag L/R and back-EMF make
 #: the applied torque differ from the commanded one while the arm moves.
 MEAN_FORCE_TOL_N = 1.0
 #: Position agreement of the initial posture with the targets [m] (the IK's Gauss-Newton

@@ -23,9 +23,9 @@ from bracemj.law.params import FRICTION_SPEED_RAD_PER_S
 
 FRICTION_ARM = Path(__file__).parent / "data" / "friction_arm.toml"
 EPS = np.finfo(float).eps
-#: Eq. 1 against MuJoCo's soft contact on a frictionless table: the issue's bound.
+#: Eq. 1 against MuJoCo's soft contact on a frictionless table: the acceptance bound.
 EQ1_RTOL = 1e-3
-#: The mean normal force after 3 s against f_nd: the issue's bound.
+#: The mean normal force after 3 s against f_nd: the acceptance bound.
 MEAN_RTOL = 0.02
 
 
@@ -114,7 +114,7 @@ def test_frictionless_arm_has_no_band():
 
 # --- the contact force law --------------------------------------------------------------------
 
-#: The paper's request (issue 16): the mean normal force after 3 s within 0.1 N of f_nd.
+#: The request for the paper's arm: the mean normal force after 3 s within 0.1 N of f_nd.
 CONTACT_MEAN_ABS_N = 0.1
 #: ... and every normal force after 3 s within 0.3 N of it.
 CONTACT_BAND_N = 0.3

@@ -1,4 +1,4 @@
-"""Online bracing (issue 10): load schedules, the load estimator, the re-bracing motion, the
+"""Online bracing: load schedules, the load estimator, the re-bracing motion, the
 look-ahead's fidelity, the extremum seeker and the CLI.
 
 Every reference is independent of the code under test: a model compiled at the load, the
@@ -34,7 +34,7 @@ from bracemj.online.moves import BraceSetting, Move, MovePlan, Rebrace, retarget
 from bracemj.online.optimizers import ExtremumSeeker, ExtremumSettings, Measurements, Planned, parabola_vertex
 from bracemj.online.run import OnlineSettings, run_online
 
-#: The summary.json entry's keys (issue 10: exactly these).
+#: The summary.json entry's keys (exactly these).
 BRACE_OPTIMIZER_KEYS = {"method", "final_brace_target_m", "energy_per_period_J", "load_estimate_kg",
                         "optimizer_wall_s", "realtime_ratio"}
 #: Floating-point agreement of two computations of the same arithmetic in another order [-].
@@ -255,7 +255,7 @@ def test_lookahead_predicts_what_the_plant_then_does():
 
 
 def test_lookahead_run_moves_toward_lower_energy():
-    """A short coarse search on a 2 s circle: it moves, the summary has the issue's keys, and
+    """A short coarse search on a 2 s circle: it moves, the summary has the documented keys, and
     the period after the move costs less than the same period of the run that stays."""
     case = _case(0.3, duration_s=6.0, period_s=2.0)
     settings = OnlineSettings(lookahead=dataclasses.replace(OnlineSettings().lookahead, span_m=0.2,

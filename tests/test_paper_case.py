@@ -1,4 +1,4 @@
-"""The paper's Sec. 4.1 case (Figs. 3-4) meets the issue's acceptance figures.
+"""The paper's Sec. 4.1 case (Figs. 3-4) meets its acceptance figures.
 
 The thresholds are the project's requirements, set beside the paper's claims (energy ratio
 about 10, hand error below 0.019 m): a reproduction must show the same effect at the same
@@ -39,7 +39,7 @@ def test_force_is_regulated_and_contact_kept(braced):
 
 def test_eq1_matches_mujoco_on_a_frictionless_table():
     """With K = 0 and no table friction Eq. 1 is the model MuJoCo solves, up to the soft
-    contact's regularization; the issue's bound is 1e-3 of f_nd (0.03 N)."""
+    contact's regularization; the acceptance bound is 1e-3 of f_nd (0.03 N)."""
     s = simulate(paper_case().replace_brace(0, friction=0.0), record_every=1000).summary
     (b,) = s.braces
     assert b.eq1_residual_max_N <= 1e-3 * b.force_N

@@ -1,4 +1,4 @@
-"""The shipped case ``pusher`` (issue 9): Gymnasium's 7-dof pusher arm, read from the installed
+"""The shipped case ``pusher``: Gymnasium's 7-dof pusher arm, read from the installed
 gymnasium package, its elbow braced on the file's table.
 
 The geometry, the gears and f_nd are recomputed here from the raw MJCF with MuJoCo's compiler
@@ -34,9 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 ASSET = Path("envs/mujoco/assets/pusher_v5.xml")
 #: Bodies the case removes (the puck and the goal marker).
 LOOSE = ("object", "goal")
-#: Run length of the figure tests [s]: the issue's "after 3 s" window is then 1 s long.
+#: Run length of the figure tests [s]: the "after 3 s" window is then 1 s long.
 SHORT_S = 4.0
-#: The issue's bounds: Eq. 1 against MuJoCo as a share of f_nd, the mean force [N], the hand [m].
+#: The acceptance bounds: Eq. 1 against MuJoCo as a share of f_nd, the mean force [N], the hand [m].
 EQ1_FRACTION_TOL = 1e-3
 MEAN_FORCE_TOL_N = 1.0
 HAND_ERROR_GOAL_M = 0.02
@@ -44,7 +44,7 @@ HAND_ERROR_GOAL_M = 0.02
 POSTURE_TOL_M = 1e-9
 #: Round-off of a few sums and square roots of O(1) numbers [m].
 GEOMETRY_TOL_M = 1e-12
-#: The batch engine against single runs (the issue's bound) [-].
+#: The batch engine against single runs (the acceptance bound) [-].
 BATCH_RTOL = 1e-9
 #: The gear rule of the case file: the continuous current [A] and the paper's gear [-].
 CONTINUOUS_CURRENT_A = 2.0

@@ -1,4 +1,4 @@
-"""Issue 17 wired in: the plant and the controller's model built apart, the controller-side
+"""A robot that is not its model, wired in: the plant and the controller's model built apart, the controller-side
 MjData's MuJoCo stages against ``mj_forward``, the measured path with exact sensors against the
 ideal run, the command's delay and hold in the closed loop, the force-error figures against the
 recorded series, and the case tables through the case file and the command line."""
@@ -180,7 +180,7 @@ def test_plant_keys_are_sweep_axes():
 
 
 def test_load_estimate_on_paper_real_within_5_percent_2_s_after_a_change(tmp_path):
-    """Issue 17's requirement: the estimator on the model and the readings only."""
+    """The requirement: the estimator on the model and the readings only."""
     import json
 
     assert main(["simulate", "--case", "paper-real", "--duration", "6", "--load-schedule", "0:0,3:1.2",

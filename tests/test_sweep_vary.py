@@ -44,7 +44,7 @@ def _sweep(tmp_path, name, *argv):
 
 
 def test_vary_brace_force_equals_single_runs(tmp_path):
-    """The issue's example, ``--vary force_N=...`` (the bare name of ``brace.force_N``), through
+    """The documented example, ``--vary force_N=...`` (the bare name of ``brace.force_N``), through
     the batched engine: each row is ``simulate`` of the paper's case with brace 0's force set."""
     out = _sweep(tmp_path, "force", "--vary", "force_N=20:40:10")
     rows = read_csv(out / "sweep.csv")

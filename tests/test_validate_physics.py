@@ -68,7 +68,7 @@ def test_frictionless_eq1_residual_below_a_thousandth_of_f_nd(traces):
 @pytest.mark.parametrize("make", [six_link_case, cylinder_case], ids=["six-link-two-braces", "cylinder"])
 def test_new_arms_frictionless_eq1_per_brace_after_3_s(make):
     # Theory: on a frictionless surface Eq. 1 is exact for a rigid contact; MuJoCo's soft contact
-    # and its implicit step leave ~1e-4 f_nd (the paper arm's level), the bound is 1e-3 f_nd.
+    # and its implicit step leave ~1e-4 f_nd (the paper arm's level), the acceptance bound is 1e-3 f_nd.
     case = make()
     tr = record(case)
     assert tr.mu[tr.in_contact].max() == 0.0  # condim 1: no friction at all

@@ -1,4 +1,4 @@
-"""`bracemj validate` on a 3-D arm (issue 9): MuJoCo's sliding friction direction, the Eq. 1
+"""`bracemj validate` on a 3-D arm: MuJoCo's sliding friction direction, the Eq. 1
 identity at the contact point, and Pinocchio built from MuJoCo's compiled tree.
 
 Independent computations: a sphere sliding on a plane, whose friction direction follows from

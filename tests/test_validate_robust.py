@@ -29,7 +29,7 @@ from bracemj.validate.trace import record
 
 DATA = Path(__file__).parent / "data"
 
-#: Dry friction of each joint of the user arm [N m] (the issue's 1-2 N m).
+#: Dry friction of each joint of the user arm [N m] (1-2 N m, as on comparable industrial arms).
 FRICTIONLOSS_NM = {"shoulder": 2.0, "upper": 1.5, "elbow_j": 1.5, "fore": 1.0, "wrist_j": 1.0}
 
 
@@ -204,7 +204,7 @@ def test_a_reduction_the_quick_window_cannot_decide_is_undecided():
 
 def test_four_link_arm_at_2_ms_is_not_failed_by_the_quick_run(tmp_path):
     """The user arm without its last link, at its file's 2 ms step: the quick window's blocks disagree
-    on the stiffness and impedance reductions (the issue's quick FAIL, full pass), which are then
+    on the stiffness and impedance reductions (a quick FAIL, a full pass), which are then
     undecided, not failed."""
     def xml(s: str) -> str:
         s = re.sub(r'\s*<body name="hand_link".*?</body>', "", s, flags=re.S)
