@@ -216,8 +216,8 @@ def test_robust_meets_the_force_target_on_a_heavier_arm_where_the_observer_alone
     f_nd = case.braces[0].force_N
     robust = sim.simulate(case).summary
     assert "identification" in robust.scenario and robust.scenario["model"]["body"]
-    monkeypatch.setattr(sim, "identify", lambda c: dataclasses.replace(idf.identify(c, duration_s=4.0),
-                                                                         corrections=c.model))
+    real = idf.identify   # the phase run as before, its [model] the case's own: the observer alone
+    monkeypatch.setattr(idf, "identify", lambda c: dataclasses.replace(real(c, duration_s=4.0), corrections=c.model))
     observer_only = sim.simulate(case).summary
     assert abs(observer_only.braces[0].normal_force_error_mean_after_3s_N) > 0.02 * f_nd
     assert abs(robust.braces[0].normal_force_error_mean_after_3s_N) <= 0.02 * f_nd

@@ -78,6 +78,7 @@ from bracemj.core.case import IDENTITY, Case
 from bracemj.core.model import Arm, build_model
 from bracemj.core.plant import BodyCorrection, Corrections
 from bracemj.engine.measured import MeasuredSide
+from bracemj.engine.summary import RunSummary
 from bracemj.errors import CaseError, ModelError
 from bracemj.law.build import initial_data
 
@@ -247,8 +248,13 @@ def free_case(case: Case) -> Case:
     return case.replace(braced=False, robust=False)
 
 
-def record_excitation(case: Case, *, duration_s: float) -> Recording:
+def record_excitation(case: Case, *, arm: Arm, duration_s: float) -> Recording:
     """Run the excitation on the free plant of ``case`` and record what its controller sees.
+
+    Args:
+        case: The case (its braces are taken off: :func:`free_case`).
+        arm: ``build_model(free_case(case))``, the free plant and its controller's model.
+        duration_s: Simulated time of the excitation [s].
 
     Raises:
         CaseError: ``duration_s`` is not > :data:`RAMP_S` + 2 :data:`EDGE_S`, or see :func:`plan_excitation`.
@@ -257,7 +263,6 @@ def record_excitation(case: Case, *, duration_s: float) -> Recording:
     if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s) and duration_s > shortest):
         raise CaseError(f"identification duration must be a number > {shortest:g} s, got {duration_s!r}")
     free = free_case(case)
-    arm = build_model(free)
     model = arm.controller_arm
     plan = plan_excitation(free, model)
     data = initial_data(free, arm)
@@ -525,6 +530,12 @@ class Identification:
                 "current_step_residual_rms_A")
         return {"duration_s": self.duration_s, "wall_time_s": self.wall_time_s, **{k: self.report[k] for k in keys}}
 
+    def add_to(self, summary: RunSummary) -> None:
+        """The phase in a run's summary: its wall time [s] added, :meth:`summary` as
+        ``scenario["identification"]`` (every other figure is the braced run's alone)."""
+        summary.wall_time_s += self.wall_time_s
+        summary.scenario["identification"] = self.summary()
+
 
 def fit_mechanics(q_rad: np.ndarray, current_A: np.ndarray, *, period_s: float, ideal: bool, rows: np.ndarray,
                   base: mujoco.MjModel, torque_per_A: np.ndarray) -> tuple[LinearFit, np.ndarray]:
@@ -578,6 +589,15 @@ def _body_corrections(fit: LinearFit, x: np.ndarray, *, base: mujoco.MjModel, fi
     return out, report
 
 
+def identified(case: Case) -> tuple[Case, Identification | None]:
+    """The case a run steps and its identification phase: with ``robust = true`` :func:`identify`
+    first and the case with the ``[model]`` it found; else ``case`` as given and None."""
+    if not case.robust:
+        return case, None
+    found = identify(case)
+    return case.replace(model=found.corrections), found
+
+
 def identify(case: Case, *, duration_s: float = DEFAULT_DURATION_S) -> Identification:
     """Excite ``case``'s free arm, fit its model from the sensors and return the ``[model]`` found.
 
@@ -586,9 +606,10 @@ def identify(case: Case, *, duration_s: float = DEFAULT_DURATION_S) -> Identific
         ModelError: A fit found no physical motor (:func:`fit_motors`).
     """
     start = time.perf_counter()
-    rec = record_excitation(case, duration_s=duration_s)
     free = free_case(case)
-    model = build_model(free).controller_arm
+    free_arm = build_model(free)
+    rec = record_excitation(case, arm=free_arm, duration_s=duration_s)
+    model = free_arm.controller_arm
     file_arm = build_model(free.replace(plant=IDENTITY, model=IDENTITY))
     q, current, voltage = _smoothed(rec)
     motors = fit_motors(q, current, voltage, period_s=rec.period_s, gear=model.gear, rows=_rows(rec, stride=1))
@@ -607,11 +628,11 @@ def identify(case: Case, *, duration_s: float = DEFAULT_DURATION_S) -> Identific
         motorconst_scale=float(np.mean(motors.motorconst_Nm_per_A / file_arm.motorconst_Nm_per_A)),
         resistance_scale=float(np.mean(motors.resistance_ohm / file_arm.resistance_ohm)),
         inductance_scale=float(np.mean(motors.inductance_H / file_arm.inductance_H)))
-    for j, name in enumerate(joints):
-        for key, k, unit in (("damping_Nms_per_rad", nb + j, 1.0), ("frictionloss_Nm", nb + n + j, 1.0)):
-            report[f"{name}.{key}"] = {"value": float(fit.z[k] * unit) + (float(base.dof_damping[j])
-                                                                          if key.startswith("damping") else 0.0),
-                                       "se": float(fit.se[k]), "identifiable": float(fit.identifiable[k])}
+    for j, name in enumerate(joints):   # the fit's change of the damping is relative to the base's
+        for key, k, start in (("damping_Nms_per_rad", nb + j, float(base.dof_damping[j])),
+                              ("frictionloss_Nm", nb + n + j, 0.0)):
+            report[f"{name}.{key}"] = {"value": float(fit.z[k]) + start, "se": float(fit.se[k]),
+                                       "identifiable": float(fit.identifiable[k])}
     motor_report = {f: getattr(motors, f).tolist() for f in ("resistance_ohm", "resistance_se_ohm",
                                                               "motorconst_Nm_per_A", "motorconst_se_Nm_per_A",
                                                               "inductance_H", "inductance_se_H")}

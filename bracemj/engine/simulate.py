@@ -22,7 +22,7 @@ from bracemj.core.model import Arm, build_model, check_arm
 from bracemj.engine import driver
 from bracemj.engine.block import BlockRecord, words
 from bracemj.engine.driver import BLOCK_STEPS
-from bracemj.engine.identify import identify
+from bracemj.engine.identify import identified
 from bracemj.engine.loop import ClosedLoop
 from bracemj.engine.summary import RunningSummary, RunSummary, motor_constants, tangential_drift
 from bracemj.errors import ContactLostWarning, SimulationDiverged
@@ -344,15 +344,14 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
     case = paper_case() if case is None else case
     if isinstance(record_every, bool) or not isinstance(record_every, int) or record_every < 1:
         raise CaseError(f"record_every must be a whole number >= 1, got {record_every!r}")
-    if arm is not None:
-        check_arm(arm, case)
-    found = None
-    if case.robust:   # the identification phase first, on the free arm and the plant's sensors
-        found = identify(case)
-        case, arm = case.replace(model=found.corrections), None
     if arm is None:
         arm = build_model(case)
-    _check_before_run(case, arm, record_every=record_every)
+    else:
+        check_arm(arm, case)
+    _check_before_run(case, arm, record_every=record_every)   # (the identification changes no kinematics)
+    case, found = identified(case)   # robust = true: the identification phase first (the plant's sensors)
+    if found is not None:
+        arm = build_model(case)
     loop = ClosedLoop(arm, case)
     rows = StepRows(loop, block=min(BLOCK_STEPS, case.steps))
     summary_probe = SummaryProbe(rows, loop=loop)
@@ -361,8 +360,7 @@ def simulate(case: Case | None = None, *, record_every: int = 1, arm: Arm | None
     wall = driver.run(loop, case.steps, probes=probes, block_steps=BLOCK_STEPS)
     summary = summary_probe.summary(case=case, arm=arm, steps=case.steps, wall_time_s=wall)
     if found is not None:
-        summary.wall_time_s += found.wall_time_s
-        summary.scenario["identification"] = found.summary()
+        found.add_to(summary)
     if summary.contact_lost_s:
         warnings.warn(f"brace contact lost for {summary.contact_lost_s:.3f} s of the braced run "
                       f"(first at t = {summary.contact_lost_first_s:.3f} s)", ContactLostWarning, stacklevel=2)

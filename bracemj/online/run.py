@@ -41,7 +41,7 @@ from bracemj.core import compat
 from bracemj.core.case import Case
 from bracemj.core.model import build_model
 from bracemj.engine import driver
-from bracemj.engine.identify import identify
+from bracemj.engine.identify import identified
 from bracemj.engine.loop import ClosedLoop
 from bracemj.engine.simulate import Eq1Residuals
 from bracemj.engine.summary import RunningSummary, RunSummary, motor_constants
@@ -364,8 +364,7 @@ def run_online(case: Case, *, optimizer: Optimizer | str | None = None, schedule
         raise CaseError(f"record_every must be a whole number >= 1, got {record_every!r}")
     if optimizer is not None:
         check_brace(case, settings.brace)
-    found = identify(case) if case.robust else None   # robust = true: the identification phase first
-    case = case if found is None else case.replace(model=found.corrections)
+    case, found = identified(case)   # robust = true: the identification phase first
     model_case = schedule.model_case(case) if schedule is not None else case
     built = build_model(model_case)
     if built.internal is not None:   # the controller's model knows the case's load, not the schedule's
@@ -383,8 +382,7 @@ def run_online(case: Case, *, optimizer: Optimizer | str | None = None, schedule
     (summary,) = rows.running.summaries([case], [arm], steps=case.steps)
     summary.wall_time_s = wall
     if found is not None:
-        summary.wall_time_s += found.wall_time_s
-        summary.scenario["identification"] = found.summary()
+        found.add_to(summary)
     rows.residuals.write(summary)
     opt_wall = (optimizer.wall_s if optimizer is not None else 0.0) + \
         (estimates.wall_s if isinstance(optimizer, Lookahead) else 0.0)
