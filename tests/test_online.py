@@ -367,3 +367,12 @@ def test_failed_candidates_are_counted_by_reason():
                     "1 MuJoCo warning)")
     assert failed_candidates({"failed_candidates": 0, "failed_candidate_reasons": {}}) == \
         "0 failed look-ahead candidates"
+
+
+def test_unknown_optimizer_is_refused_before_the_identification_phase(monkeypatch):
+    """A robust case's identification costs 17 s of simulated excitation: bad input must not wait for it."""
+    def no_identification(case):
+        raise AssertionError("identification ran before the optimizer name was checked")
+    monkeypatch.setattr("bracemj.online.run.identified", no_identification)
+    with pytest.raises(CaseError, match="--brace-optimizer must be one of"):
+        run_online(_case().replace(robust=True), optimizer="nope")

@@ -137,8 +137,7 @@ def make_optimizer(method: str, *, case: Case, arm, settings: OnlineSettings) ->
     Raises:
         CaseError: Unknown method, or the case has no such brace.
     """
-    if method not in METHODS:
-        raise CaseError(f"--brace-optimizer must be one of {', '.join(METHODS)}, got {method!r}")
+    check_method(method)
     check_brace(case, settings.brace)
     direction = tangent_in_plane(make_controller([case], [arm]), brace=settings.brace,
                                  at_m=case.braces[settings.brace].target_m)
@@ -147,6 +146,12 @@ def make_optimizer(method: str, *, case: Case, arm, settings: OnlineSettings) ->
                          settings=settings.lookahead)
     return ExtremumSeeker(case=case, arm=arm, brace=settings.brace, direction=direction,
                           period_s=case.trajectory.period_s, settings=settings.extremum)
+
+
+def check_method(method: str) -> None:
+    """Raise CaseError unless ``method`` is one of :data:`METHODS`."""
+    if method not in METHODS:
+        raise CaseError(f"--brace-optimizer must be one of {', '.join(METHODS)}, got {method!r}")
 
 
 def check_brace(case: Case, brace: int) -> None:
@@ -362,6 +367,8 @@ def run_online(case: Case, *, optimizer: Optimizer | str | None = None, schedule
     """
     if isinstance(record_every, bool) or not isinstance(record_every, int) or record_every < 1:
         raise CaseError(f"record_every must be a whole number >= 1, got {record_every!r}")
+    if isinstance(optimizer, str):
+        check_method(optimizer)
     if optimizer is not None:
         check_brace(case, settings.brace)
     case, found = identified(case)   # robust = true: the identification phase first
