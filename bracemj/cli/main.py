@@ -24,7 +24,8 @@ from bracemj.core.case import CONTROLLERS, FORCE_LAWS, did_you_mean
 from bracemj.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, BracemjError, SimulationDiverged, one_line
 
 if TYPE_CHECKING:
-    pass
+    from bracemj.core.case import Case
+    from bracemj.core.model import Arm
 
 #: Subcommand modules, each with ``add_parser(subparsers)``.
 COMMAND_MODULES: tuple[str, ...] = ("bracemj.cli.main", "bracemj.cli.sweep", "bracemj.cli.render",
@@ -197,12 +198,18 @@ def _robot_overrides(case, args: argparse.Namespace):
     return case.replace(**changes) if changes else case
 
 
-def case_from_args(args: argparse.Namespace):
+def case_from_args(args: argparse.Namespace) -> Case:
     """Load the case, apply the override options and check the result (its model builds and
     has joints enough for its tasks, :func:`~bracemj.core.model.check_task_rows`) before any work.
 
     Options the command's parser does not have (see ``add_case_arguments(only=...)``) leave
     the case's values."""
+    return case_and_arm_from_args(args)[0]
+
+
+def case_and_arm_from_args(args: argparse.Namespace) -> tuple[Case, Arm]:
+    """:func:`case_from_args` and the :class:`~bracemj.core.model.Arm` its checks built, for a
+    command that runs it (the model is built once)."""
     from bracemj.core.case import load_case
     from bracemj.core.model import build_model, check_task_rows
     from bracemj.core.surfaces import lift
@@ -247,8 +254,9 @@ def case_from_args(args: argparse.Namespace):
     for i in range(len(case.braces) if every_brace else 0):
         case = case.replace_brace(i, **every_brace)
     case = _robot_overrides(case, args)
-    check_task_rows(case, build_model(case))  # the model's own checks and the rank rule, before any work
-    return case
+    arm = build_model(case)
+    check_task_rows(case, arm)  # the model's own checks and the rank rule, before any work
+    return case, arm
 
 
 def add_cases_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -297,7 +305,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     from bracemj.errors import ContactLostWarning
 
     out_dir = check_out_dir(args.out)
-    case = case_from_args(args)
+    case, arm = case_and_arm_from_args(args)
     if args.brace_optimizer is not None or args.load_schedule is not None:
         from bracemj.cli.online import run_simulate_online
 
@@ -307,7 +315,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with run_progress(duration_s=case.duration_s, show=sys.stderr.isatty() and not args.no_progress) as progress:
-            result = simulate(case, record_every=args.record_every, progress=progress)
+            result = simulate(case, record_every=args.record_every, arm=arm, progress=progress)
     for w in caught:
         if not issubclass(w.category, ContactLostWarning):  # that one is in the summary below
             sys.stderr.write(f"bracemj: warning: {w.message}\n")
@@ -315,11 +323,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result.summary.to_dict(), indent=2))
     else:
-        unreachable = None
-        if not result.summary.trajectory_reachable:
-            from bracemj.core.model import build_model
-
-            unreachable = unreachable_part(case, build_model(case))
+        unreachable = None if result.summary.trajectory_reachable else unreachable_part(case, arm)
         print(format_summary(result.summary, unreachable=unreachable))
         print(f"  wrote {out / 'summary.json'} and {out / 'timeseries.npz'}")
     return 0
