@@ -105,82 +105,126 @@ def solve_posture(
         CaseError: Malformed input, or the targets cannot be met to ``tolerance_m``
             within the joint ranges (unreachable).
     """
-    site_names = _names(model, mujoco.mjtObj.mjOBJ_SITE, model.nsite)
-    sliding = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
-    movable = {n: j for j, n in enumerate(_names(model, mujoco.mjtObj.mjOBJ_JOINT, model.njnt))
-               if int(model.jnt_type[j]) in sliding and n}
     if not targets or not tolerance_m > 0.0 or max_iterations < 1:
         raise CaseError(f"solve_posture needs >= 1 target, tolerance_m > 0 [m] and max_iterations >= 1; got "
                             f"{len(targets)} targets, tolerance_m={tolerance_m}, max_iterations={max_iterations}")
-    site_ids, projectors, goals = [], [], []
-    for t in targets:
-        if t.site not in site_names:
-            valid = sorted(n for n in site_names if n)
-            raise ModelError(f"no site named {t.site!r} in the model; valid names: {valid}")
-        goal = np.asarray(t.position_m, dtype=float)
-        if goal.shape != (3,) or not np.all(np.isfinite(goal)):
-            raise CaseError(f"target of site {t.site!r}: position_m must be 3 finite numbers [m], "
-                                f"got {t.position_m}")
-        site_ids.append(site_names.index(t.site))
-        projectors.append(_projector(t))
-        goals.append(goal)
-    names = list(movable) if joints is None else list(joints)
-    for n in names:
-        if n not in movable:
-            raise ModelError(f"no hinge or slide joint named {n!r} in the model; valid names: {sorted(movable)}")
-    jnt = np.array([movable[n] for n in names], dtype=int)
-    dofs, qadr = model.jnt_dofadr[jnt], model.jnt_qposadr[jnt]
-    limited = model.jnt_limited[jnt].astype(bool)
-    lo = np.where(limited, model.jnt_range[jnt, 0], -np.inf)
-    hi = np.where(limited, model.jnt_range[jnt, 1], np.inf)
+    sites = _Sites(model, targets)
+    names, chain = _joint_chain(model, joints)
     q = np.array(q0, dtype=float).reshape(-1)
     if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
         raise CaseError(f"q0 must be {model.nq} finite numbers (the model's nq), got shape {np.shape(q0)}")
-    q[qadr] = np.clip(q[qadr], lo, hi)
-    data = mujoco.MjData(model)
-    jacp = np.zeros((3, model.nv))
-
-    def residual(qpos: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-        data.qpos[:] = qpos
-        mujoco.mj_kinematics(model, data)
-        parts = [p @ (g - data.site_xpos[s]) for s, p, g in zip(site_ids, projectors, goals, strict=True)]
-        return np.concatenate(parts), parts
-
-    def jacobian() -> np.ndarray:  # at data.qpos, after residual()
-        mujoco.mj_comPos(model, data)
-        rows = []
-        for s, p in zip(site_ids, projectors, strict=True):
-            mujoco.mj_jacSite(model, data, jacp, None, s)
-            rows.append(p @ jacp[:, dofs])
-        return np.vstack(rows)
-
-    if all(t.axes is None for t in targets) and len(jnt):
+    q[chain.qadr] = np.clip(q[chain.qadr], chain.lo, chain.hi)
+    if all(t.axes is None for t in targets) and len(names):
         # Take only the movable coordinates: the QP holds frozen dofs only to round-off.
-        q[qadr] = np.clip(_mink_phase(model, q, targets, goals, dofs, limited.any(), max_iterations)[qadr], lo, hi)
-    r, parts = residual(q)
-    for _ in range(max_iterations if len(jnt) else 0):
-        if max(np.linalg.norm(p) for p in parts) <= tolerance_m:
-            break
-        step = _pinned_step(jacobian(), r, q[qadr], lo, hi)
-        while np.max(np.abs(step)) >= _STALL:  # backtracking: accept only steps that shrink |r|
-            trial = q.copy()
-            trial[qadr] += step
-            r_new, parts_new = residual(trial)
-            if np.linalg.norm(r_new) < np.linalg.norm(r):
-                break
-            step = 0.5 * step
-        else:
-            break  # no descent left: converged as far as it goes
-        q, r, parts = trial, r_new, parts_new
-    residual(q)
-    misses = [(t, np.linalg.norm(p), data.site_xpos[s].copy(), _moving(model, s, names))
-              for t, p, s in zip(targets, parts, site_ids, strict=True) if np.linalg.norm(p) > tolerance_m]
+        q[chain.qadr] = np.clip(_mink_phase(model, q, targets, sites.goals, chain.dofs, chain.limited.any(),
+                                            max_iterations)[chain.qadr], chain.lo, chain.hi)
+    if len(names):
+        q = _gauss_newton(sites, chain, q, tolerance_m=tolerance_m, max_iterations=max_iterations)
+    _, parts = sites.residual(q)
+    misses = [(t, np.linalg.norm(p), sites.data.site_xpos[s].copy(), _moving(model, s, names))
+              for t, p, s in zip(targets, parts, sites.ids, strict=True) if np.linalg.norm(p) > tolerance_m]
     if misses:
         raise CaseError("; ".join(
             f"site {t.site!r} stays {d:.3g} m from its target {_fmt(t.position_m)} m "
             f"(along its axes) after IK from q0; the nearest it reached is {_fmt(p)} m: "
             f"the target is out of reach of joints {moving} within their ranges, move it toward that point"
             for t, d, p, moving in misses))
+    return q
+
+
+class _Sites:
+    """The targets' sites, projectors and goals, and the stacked residual and Jacobian on one MjData.
+
+    Raises:
+        ModelError: A target names no site of the model (the message lists the valid names).
+        CaseError: A goal is not 3 finite numbers, or the axes are degenerate.
+    """
+
+    def __init__(self, model: mujoco.MjModel, targets: Sequence[SiteTarget]) -> None:
+        site_names = _names(model, mujoco.mjtObj.mjOBJ_SITE, model.nsite)
+        self.ids, self.projectors, self.goals = [], [], []
+        for t in targets:
+            if t.site not in site_names:
+                valid = sorted(n for n in site_names if n)
+                raise ModelError(f"no site named {t.site!r} in the model; valid names: {valid}")
+            goal = np.asarray(t.position_m, dtype=float)
+            if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+                raise CaseError(f"target of site {t.site!r}: position_m must be 3 finite numbers [m], "
+                                    f"got {t.position_m}")
+            self.ids.append(site_names.index(t.site))
+            self.projectors.append(_projector(t))
+            self.goals.append(goal)
+        self.model, self.data = model, mujoco.MjData(model)
+        self._jacp = np.zeros((3, model.nv))
+
+    def residual(self, qpos: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Stacked residual r(q) [m] and its per-target parts, the sites placed at ``qpos``."""
+        self.data.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, self.data)
+        xpos = self.data.site_xpos
+        parts = [p @ (g - xpos[s]) for s, p, g in zip(self.ids, self.projectors, self.goals, strict=True)]
+        return np.concatenate(parts), parts
+
+    def jacobian(self, dofs: np.ndarray) -> np.ndarray:
+        """J(q) [m/rad or -] on the columns ``dofs``, at the last :meth:`residual`'s qpos."""
+        mujoco.mj_comPos(self.model, self.data)
+        rows = []
+        for s, p in zip(self.ids, self.projectors, strict=True):
+            mujoco.mj_jacSite(self.model, self.data, self._jacp, None, s)
+            rows.append(p @ self._jacp[:, dofs])
+        return np.vstack(rows)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Chain:
+    """The moving joints' dof and qpos addresses and ranges [rad or m] (infinite where unlimited)."""
+
+    dofs: np.ndarray
+    qadr: np.ndarray
+    limited: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def _joint_chain(model: mujoco.MjModel, joints: Sequence[str] | None) -> tuple[list[str], _Chain]:
+    """The names of the joints that move (default: every hinge and slide joint) and their addresses.
+
+    Raises:
+        ModelError: A name that is no hinge or slide joint (the message lists the valid names).
+    """
+    sliding = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    movable = {n: j for j, n in enumerate(_names(model, mujoco.mjtObj.mjOBJ_JOINT, model.njnt))
+               if int(model.jnt_type[j]) in sliding and n}
+    names = list(movable) if joints is None else list(joints)
+    for n in names:
+        if n not in movable:
+            raise ModelError(f"no hinge or slide joint named {n!r} in the model; valid names: {sorted(movable)}")
+    jnt = np.array([movable[n] for n in names], dtype=int)
+    limited = model.jnt_limited[jnt].astype(bool)
+    return names, _Chain(dofs=model.jnt_dofadr[jnt], qadr=model.jnt_qposadr[jnt], limited=limited,
+                         lo=np.where(limited, model.jnt_range[jnt, 0], -np.inf),
+                         hi=np.where(limited, model.jnt_range[jnt, 1], np.inf))
+
+
+def _gauss_newton(sites: _Sites, chain: _Chain, q: np.ndarray, *, tolerance_m: float,
+                  max_iterations: int) -> np.ndarray:
+    """Damped Gauss-Newton from ``q`` until every target is within ``tolerance_m`` [m], the
+    budget is spent or no step shrinks |r| (backtracking halves the step)."""
+    r, parts = sites.residual(q)
+    for _ in range(max_iterations):
+        if max(np.linalg.norm(p) for p in parts) <= tolerance_m:
+            break
+        step = _pinned_step(sites.jacobian(chain.dofs), r, q[chain.qadr], chain.lo, chain.hi)
+        while np.max(np.abs(step)) >= _STALL:  # backtracking: accept only steps that shrink |r|
+            trial = q.copy()
+            trial[chain.qadr] += step
+            r_new, parts_new = sites.residual(trial)
+            if np.linalg.norm(r_new) < np.linalg.norm(r):
+                break
+            step = 0.5 * step
+        else:
+            break  # no descent left: converged as far as it goes
+        q, r, parts = trial, r_new, parts_new
     return q
 
 
