@@ -43,7 +43,9 @@ only friction and set-points change):
 frictionless (mu = K = 0, condim 1); sticking (mu = 0.5, K = 0), where the paper's p x p
 normal-only form misses the tangential forces and the form with each brace's tangent rows
 (2 x 2 per brace on a planar arm) predicts both; sliding (mu = K = 0.1, the set-points moving
-along the surfaces at 0.03 m/s) against MuJoCo's elliptic cone.
+along the surfaces at 0.03 m/s) against MuJoCo's elliptic cone. Where the case's contact makes the
+residual of the rigid forms exceed the bound, the regime is re-run at a stiffer contact and the
+bound checked there (:data:`STIFF_CONTACT` for sticking, :data:`STIFF_SLIDE_CONTACT` for sliding).
 """
 
 from __future__ import annotations
@@ -119,6 +121,21 @@ SLIDE = Slide(speed_m_per_s=0.03, start_s=0.5)
 #: vanishes in the rigid limit Eq. 1 is; the bound is then checked on this contact (its time
 #: constant at least the 2 steps MuJoCo needs).
 STIFF_CONTACT = ContactParams(timeconst_s=0.005, impedance=(0.99, 0.999))
+
+#: The sliding regime's stiff contact: the soft-contact study's stiffest time constant at MuJoCo's
+#: default impedance (the study's stiffness series). Where a contact-point form's sliding residual
+#: at the case's contact exceeds the bound it is A_u^-1 c'', the softness (the identity rows), and
+#: the bound is checked here (:func:`_stiff_sliding`). The rigid limit is approached through the
+#: time constant alone: :data:`STIFF_CONTACT`'s impedance (0.99, 0.999) shrinks the regularization
+#: R = (1 - d)/d A_ii with which the contact carries f_n, and the penetration it carries it at
+#: (R f_n / k, k = 1/(d_max t_c)^2), about tenfold (friction arm: R f_n 0.023 against 0.25 m/s^2,
+#: penetration 1.1 against 88 micrometres), while the paper's law, whose sliding term puts the
+#: friction at the site and not at the contact point, drives the pad's normal acceleration by up to
+#: 0.27 m/s^2 there (the lever-arm part): the sliding pad then leaves its surface every few steps and
+#: no step is :data:`RECONTACT_TIMECONSTS` time constants past a re-contact, so the regime's premise
+#: (steady sliding) is never met (measured: 88 % contact, no steady step in 12 s, at set-point speeds
+#: of 0.03, 0.06 and 0.1 m/s alike).
+STIFF_SLIDE_CONTACT = ContactParams(timeconst_s=STIFF_CONTACT.timeconst_s)
 
 
 #: The report section of this family: its anchor and JSON key, and its heading.
@@ -374,8 +391,12 @@ def sticking(tr: Trace, *, settle_s: float, stiff: Trace | None = None) -> tuple
 
 def tangential_fails(checks: list[Check]) -> bool:
     """Whether a sticking brace's normal residual with the tangent rows exceeds the bound."""
-    return any(c.passed is False for c in checks
-               if c.name.startswith("eq1.sticking.tangential.") and c.name.endswith(".max_fraction"))
+    return _bound_fails(checks, ("eq1.sticking.tangential.",))
+
+
+def _bound_fails(checks: list[Check], prefixes: tuple[str, ...]) -> bool:
+    """Whether a decided max_fraction row whose name starts with one of ``prefixes`` fails."""
+    return any(c.passed is False for c in checks if c.name.startswith(prefixes) and c.name.endswith(".max_fraction"))
 
 
 def _stiff_contact(checks: list[Check], tr: Trace, stiff: Trace, resid: np.ndarray, *, settle_s: float) -> list[Check]:
@@ -400,26 +421,30 @@ def _stiff_contact(checks: list[Check], tr: Trace, stiff: Trace, resid: np.ndarr
     return out
 
 
-def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
-    """Sliding braces: Eq. 1 with K = mu and j_t along each site's tangential velocity."""
+def _steady_sliding(tr: Trace, settle_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sliding run's step masks: the steps after ``settle_s``, (T,); each brace on MuJoCo's
+    friction cone and slipping, (T, p); steady sliding, (T,): every brace slides in MuJoCo and in
+    the controller (K on above its stick speed) and has for :data:`RECONTACT_TIMECONSTS` contact
+    time constants (a lost contact or a switch of K starts a soft-contact transient)."""
     mu = np.nan_to_num(tr.mu)
     ft = np.linalg.norm(tr.ft_N, axis=-1)
     speed = np.linalg.norm(tr.slip_m_per_s, axis=-1)
     in_window = tr.window(settle_s)
     stick_speed = np.array([b.stick_speed_m_per_s for b in tr.case.active_braces])
     slides_each = tr.in_contact & (ft >= (1.0 - CONE_SLACK) * mu * tr.fn_N) & (speed > SLIP_MIN_M_PER_S)
-    # Steady sliding: every brace slides in MuJoCo and in the controller (K on above the stick
-    # speed), and has for RECONTACT_TIMECONSTS contact time constants (a lost contact or a
-    # switch of K starts a soft-contact transient).
     all_slide = (slides_each & (tr.site_speed_m_per_s > stick_speed)).all(axis=1)
     settled = _time_since(~all_slide, tr.t_s) >= RECONTACT_TIMECONSTS * _contact_timeconst(tr)
-    slides = in_window & all_slide & settled
+    return in_window, slides_each, in_window & all_slide & settled
+
+
+def sliding(tr: Trace, *, settle_s: float, stiff: Trace | None = None) -> tuple[list[Check], Plot]:
+    """Sliding braces: Eq. 1 with K = mu and j_t along each site's tangential velocity. ``stiff``:
+    the same run at :data:`STIFF_SLIDE_CONTACT`, whose residuals carry the bound where those at the
+    case's contact exceed it (:func:`_stiff_sliding`)."""
+    speed = np.linalg.norm(tr.slip_m_per_s, axis=-1)
+    in_window, slides_each, slides = _steady_sliding(tr, settle_s)
     steady = bool(slides.any())  # else no step to check the sliding model on: figures only (nan)
     resid, soft, fric, solver = residual_split(tr)
-    a_times_f = np.einsum("kij,kj->ki", tr.big_a_per_kg, tr.f_eq1_N)          # = a - B tau
-    f_k0 = _solve(tr.mc_per_kg, a_times_f)
-    a_contact = tr.mc_per_kg - tr.b_jslip_per_kg * mu[:, None, :]
-    f_contact = _solve(a_contact, a_times_f)
     checks = _contact_checks("eq1.sliding", tr, settle_s, required=False)
     checks.append(Check("eq1.sliding.steady_fraction", f"share of the steps after {settle_s:g} s where every brace "
                         "slides (on MuJoCo's cone, and above its stick speed for the controller) and has for "
@@ -439,35 +464,9 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
             Check(f"eq1.sliding.{site}.lift_max_m", f"brace {site}: largest lift of the site off its surface after "
                   f"{settle_s:g} s (a lost contact is a lift above 0)", float(np.max(lift)), "m"),
         ]
-    checks += _per_brace("eq1.sliding", f"sliding, Eq. 1 with K = mu = {SLIDE_MU:g}", tr, resid[slides], tol=None)
-    _, rms_k = max_rms(resid[slides])
-    _, rms_0 = max_rms((tr.fn_N - f_k0)[slides])
-    site_term = (tr.mc_per_kg - tr.big_a_per_kg)[slides]             # K B J_t^T at the site, K = mu
-    lever = (tr.b_jslip_per_kg * mu[:, None, :])[slides] - site_term  # + the pad's lever arm: at the contact point
-    lever_ratio = (max_rms(np.linalg.norm(lever, axis=(1, 2)))[1]
-                   / max_rms(np.linalg.norm(site_term, axis=(1, 2)))[1]) if steady else float("nan")
-    premise = steady and lever_ratio < LEVER_PREMISE_RATIO
-    checks += [
-        Check("eq1.sliding.k0_rms_N", "sliding, Eq. 1 with K = 0 (friction ignored): RMS residual over the braces",
-              rms_0, "N"),
-        Check("eq1.sliding.lever_arm_ratio", "RMS |lever-arm part| / RMS |site term| of the sliding term mu B J_t^T: "
-              "how far the pad's contact point is from the site the paper's term assumes (below "
-              f"{LEVER_PREMISE_RATIO:g} the paper's term must help)", lever_ratio, "-"),
-        Check("eq1.sliding.k_over_k0_rms", "RMS residual with K = mu / with K = 0: the paper's friction term must "
-              "help", rms_k / rms_0, "-", tolerance=1.0 if steady else None),
-    ]
-    if steady and not premise:
-        checks = _premise_not_met(checks, prefix="eq1.sliding.k_over_k0_rms", why=f"the lever-arm ratio "
-                                  f"{lever_ratio:.2g} is above {LEVER_PREMISE_RATIO:g}, so the site's term need not "
-                                  "beat ignoring friction")
-    checks += _per_brace("eq1.sliding.contact_point_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact "
-                         "point (the lever arm included)", tr, (tr.fn_N - f_contact)[slides],
-                         tol=SOFT_FRACTION_TOL if steady else None)
-    # MuJoCo's friction is mu f_n at the contact point, against its soft cone's direction u
-    # rather than the slip (mujoco_contact.soft_friction_direction): the residual's direction part.
-    direction = _solve(a_contact, np.einsum("kij,kj->ki", tr.b_jfric_per_kg - tr.b_jslip_per_kg, mu * tr.fn_N))
-    coulomb = tr.fn_N - f_contact - _solve(a_contact, tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2)
-    checks = _soft_cone(checks, tr, slides, a_times_f=a_times_f, direction=direction, steady=steady)
+    site_checks, f_k0 = _site_term(tr, slides, resid, steady=steady)
+    forms, cp_resid, cone_resid = _contact_point_forms(tr, slides, prefix="eq1.sliding", steady=steady)
+    checks += site_checks + forms
     for i, site in enumerate(tr.sites):
         sel = slides_each[:, i] & in_window
         checks += [
@@ -482,19 +481,12 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
                   float(np.fmax.reduce(tr.fric_slip_angle_rad[sel, i])) if sel.any() else float("nan"), "rad"),
         ]
     checks += [
-        Check("eq1.sliding.contact_point_jt.direction_N", "max |A_c^-1 mu f_n B J_cp^T (u - s)| over the braces: the "
-              "part of the contact-point residual from MuJoCo's friction direction u differing from the slip s "
-              "(Coulomb's)", float(np.max(np.abs(direction[slides]))) if slides.any() else float("nan"), "N"),
-        Check("eq1.sliding.contact_point_jt.coulomb_identity_N", "max |residual - A_c^-1 (c'' - B g)| over the "
-              "braces: what remains if MuJoCo's friction were Coulomb's (against the slip); the direction part",
-              float(np.max(np.abs(coulomb[slides]))) if slides.any() else float("nan"), "N"),
         _solver_check("eq1.sliding", tr, solver[slides]),
-        _identity("eq1.sliding.contact_point_jt.identity_N", "residual - A_c^-1 (c'' - B g + mu f_n B J_cp^T (u - s)) "
-                  "with j_t at the contact point: MuJoCo's sliding friction is mu f_n at the contact point, against "
-                  "its soft cone's direction u", (coulomb - direction)[slides]),
         _identity("eq1.sliding.identity_N", "residual - A^-1 c'' + A^-1 (B Q_t + (M_c - A) f_n) + A^-1 B g",
                   (resid - soft - fric - solver)[slides]),
     ]
+    if stiff is not None:
+        checks = _stiff_sliding(checks, stiff, cone_resid[slides], settle_s=settle_s)
     fig, (ax1, ax2, ax3) = new_figure(rows=3, height=2.6)
     t = np.where(slides, tr.t_s, np.nan)
     for i, site in enumerate(tr.sites):
@@ -503,7 +495,7 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
         ax2.plot(tr.t_s, speed[:, i], label=f"{site}: contact point")
         ax3.plot(t, resid[:, i], label=f"{site}: K = mu, j_t at the site (paper)")
         ax3.plot(t, (tr.fn_N - f_k0)[:, i], label=f"{site}: K = 0")
-        ax3.plot(t, (tr.fn_N - f_contact)[:, i], label=f"{site}: K = mu, j_t at the contact point")
+        ax3.plot(t, cp_resid[:, i], label=f"{site}: K = mu, j_t at the contact point")
     _force_axes(ax1, tr, tr.fn_N, tr.f_eq1_N)
     ax2.set_ylabel("slip speed [m/s]")
     ax2.legend(fontsize=8)
@@ -513,35 +505,146 @@ def sliding(tr: Trace, *, settle_s: float) -> tuple[list[Check], Plot]:
                            "after the transient where every brace slides.")
 
 
-def _soft_cone(checks: list[Check], tr: Trace, slides: np.ndarray, *, a_times_f: np.ndarray, direction: np.ndarray,
-               steady: bool) -> list[Check]:
-    """The sliding form with j_t at the contact point along MuJoCo's soft-cone direction u,
-    A_u = M_c - mu B J_u^T: its residual is exactly A_u^-1 (c'' - B g), the softness (its identity
-    row), and it carries the bound; the Coulomb form's rows (along the slip s) keep theirs only
-    where the direction part A_c^-1 mu f_n B J_cp^T (u - s) (``direction``, (T, p) [N]) is within it.
+def _site_term(tr: Trace, slides: np.ndarray, resid: np.ndarray, *, steady: bool) -> tuple[list[Check], np.ndarray]:
+    """The paper's sliding term K B J_t^T (j_t at the braced site, K = mu) against ignoring friction (K = 0).
 
     Args:
-        checks: The sliding checks so far (the Coulomb form's among them).
         tr: The sliding run.
         slides: Its steady sliding steps, (T,).
-        a_times_f: a - B tau, (T, p) [m/s^2].
-        direction: The direction part, (T, p) [N].
+        resid: Eq. 1's residual with K = mu (the paper's form), (T, p) [N].
         steady: Whether there are steady sliding steps (else figures only).
+
+    Returns:
+        The rows, and Eq. 1's normal forces with K = 0, (T, p) [N].
     """
     mu = np.nan_to_num(tr.mu)
+    f_k0 = _solve(tr.mc_per_kg, np.einsum("kij,kj->ki", tr.big_a_per_kg, tr.f_eq1_N))
+    checks = _per_brace("eq1.sliding", f"sliding, Eq. 1 with K = mu = {SLIDE_MU:g}", tr, resid[slides], tol=None)
+    _, rms_k = max_rms(resid[slides])
+    _, rms_0 = max_rms((tr.fn_N - f_k0)[slides])
+    site_term = (tr.mc_per_kg - tr.big_a_per_kg)[slides]             # K B J_t^T at the site, K = mu
+    lever = (tr.b_jslip_per_kg * mu[:, None, :])[slides] - site_term  # + the pad's lever arm: at the contact point
+    lever_ratio = (max_rms(np.linalg.norm(lever, axis=(1, 2)))[1]
+                   / max_rms(np.linalg.norm(site_term, axis=(1, 2)))[1]) if steady else float("nan")
+    checks += [
+        Check("eq1.sliding.k0_rms_N", "sliding, Eq. 1 with K = 0 (friction ignored): RMS residual over the braces",
+              rms_0, "N"),
+        Check("eq1.sliding.lever_arm_ratio", "RMS |lever-arm part| / RMS |site term| of the sliding term mu B J_t^T: "
+              "how far the pad's contact point is from the site the paper's term assumes (below "
+              f"{LEVER_PREMISE_RATIO:g} the paper's term must help)", lever_ratio, "-"),
+        Check("eq1.sliding.k_over_k0_rms", "RMS residual with K = mu / with K = 0: the paper's friction term must "
+              "help", rms_k / rms_0, "-", tolerance=1.0 if steady else None),
+    ]
+    if steady and not lever_ratio < LEVER_PREMISE_RATIO:
+        checks = _premise_not_met(checks, prefix="eq1.sliding.k_over_k0_rms", why=f"the lever-arm ratio "
+                                  f"{lever_ratio:.2g} is above {LEVER_PREMISE_RATIO:g}, so the site's term need not "
+                                  "beat ignoring friction")
+    return checks, f_k0
+
+
+def _contact_point_forms(tr: Trace, slides: np.ndarray, *, prefix: str, steady: bool,
+                         where: str = "") -> tuple[list[Check], np.ndarray, np.ndarray]:
+    r"""Eq. 1 with K = mu and j_t at the pad's contact point, along the slip s (Coulomb's direction,
+    :math:`A_c = M_c - \mu B J_{cp}^T s`) and along the direction u MuJoCo's soft cone acts against
+    (:math:`A_u = M_c - \mu B J_u^T`). Exactly (the identity rows)
+
+    .. math::
+        f_n - A_c^{-1}(a - B\tau) = A_c^{-1}\left[\ddot c - B g + \mu f_n B J_{cp}^T (u - s)\right],\qquad
+        f_n - A_u^{-1}(a - B\tau) = A_u^{-1}(\ddot c - B g):
+
+    the soft-cone form leaves the softness and the solver and carries the bound on every arm; the
+    Coulomb form keeps it only where its direction part is within it (else its rows are reported).
+
+    Args:
+        tr: A sliding run.
+        slides: Its steady sliding steps, (T,).
+        prefix: Start of the rows' names (``eq1.sliding``, ``eq1.sliding_stiff``).
+        steady: Whether the max_fraction rows carry the bound (else figures only).
+        where: Appended to the rows' descriptions (which contact the run had).
+
+    Returns:
+        The rows, and the residuals f_n(MuJoCo) - f_n(form) of the Coulomb form and of the
+        soft-cone form, each (T, p) [N].
+    """
+    mu = np.nan_to_num(tr.mu)
+    a_times_f = np.einsum("kij,kj->ki", tr.big_a_per_kg, tr.f_eq1_N)          # = a - B tau
+    a_contact = tr.mc_per_kg - tr.b_jslip_per_kg * mu[:, None, :]
     a_cone = tr.mc_per_kg - tr.b_jfric_per_kg * mu[:, None, :]
+    cp_resid = tr.fn_N - _solve(a_contact, a_times_f)
     cone_resid = tr.fn_N - _solve(a_cone, a_times_f)
-    out = checks + _per_brace("eq1.sliding.soft_cone_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact "
-                              "point along the direction u MuJoCo's soft cone acts against", tr, cone_resid[slides],
-                              tol=SOFT_FRACTION_TOL if steady else None)
-    out.append(_identity("eq1.sliding.soft_cone_jt.identity_N", "residual - A_u^-1 (c'' - B g) with j_t along u at "
-                         "the contact point",
-                         (cone_resid - _solve(a_cone, tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2))[slides]))
-    share = float(np.max(np.abs(direction[slides]) / tr.force_N)) if slides.any() else 0.0
+    soft = tr.normal_acc_m_per_s2 - tr.b_gap_m_per_s2                          # c'' - B g
+    # MuJoCo's friction is mu f_n at the contact point, against its soft cone's direction u
+    # rather than the slip (mujoco_contact.soft_friction_direction): the residual's direction part.
+    direction = _solve(a_contact, np.einsum("kij,kj->ki", tr.b_jfric_per_kg - tr.b_jslip_per_kg, mu * tr.fn_N))
+    coulomb = cp_resid - _solve(a_contact, soft)
+    tol = SOFT_FRACTION_TOL if steady else None
+    some = bool(slides.any())
+    checks = _per_brace(f"{prefix}.contact_point_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact point "
+                        f"(the lever arm included){where}", tr, cp_resid[slides], tol=tol)
+    checks += _per_brace(f"{prefix}.soft_cone_jt", "sliding, Eq. 1 with K = mu and j_t at the pad's contact point "
+                         f"along the direction u MuJoCo's soft cone acts against{where}", tr, cone_resid[slides],
+                         tol=tol)
+    checks += [
+        _identity(f"{prefix}.soft_cone_jt.identity_N", "residual - A_u^-1 (c'' - B g) with j_t along u at the contact "
+                  "point", (cone_resid - _solve(a_cone, soft))[slides]),
+        Check(f"{prefix}.contact_point_jt.direction_N", "max |A_c^-1 mu f_n B J_cp^T (u - s)| over the braces: the "
+              "part of the contact-point residual from MuJoCo's friction direction u differing from the slip s "
+              "(Coulomb's)", float(np.max(np.abs(direction[slides]))) if some else float("nan"), "N"),
+        Check(f"{prefix}.contact_point_jt.coulomb_identity_N", "max |residual - A_c^-1 (c'' - B g)| over the "
+              "braces: what remains if MuJoCo's friction were Coulomb's (against the slip); the direction part",
+              float(np.max(np.abs(coulomb[slides]))) if some else float("nan"), "N"),
+        _identity(f"{prefix}.contact_point_jt.identity_N", "residual - A_c^-1 (c'' - B g + mu f_n B J_cp^T (u - s)) "
+                  "with j_t at the contact point: MuJoCo's sliding friction is mu f_n at the contact point, against "
+                  "its soft cone's direction u", (coulomb - direction)[slides]),
+    ]
+    share = float(np.max(np.abs(direction[slides]) / tr.force_N)) if some else 0.0
     if share > SOFT_FRACTION_TOL:
-        out = _premise_not_met(out, prefix="eq1.sliding.contact_point_jt.", why=f"MuJoCo's friction acts against u, "
-                               f"not the slip: the direction part is {share:.2g} f_nd, above the bound, so the bound "
-                               "is checked on the soft_cone_jt rows")
+        checks = _premise_not_met(checks, prefix=f"{prefix}.contact_point_jt.", why=f"MuJoCo's friction acts against "
+                                  f"u, not the slip: the direction part is {share:.2g} f_nd, above the bound, so the "
+                                  "bound is checked on the soft_cone_jt rows")
+    return checks, cp_resid, cone_resid
+
+
+def sliding_fails(checks: list[Check]) -> bool:
+    """Whether a sliding brace's residual in a contact-point form exceeds the bound."""
+    return _bound_fails(checks, ("eq1.sliding.contact_point_jt.", "eq1.sliding.soft_cone_jt."))
+
+
+def _stiff_sliding(checks: list[Check], stiff: Trace, resid: np.ndarray, *, settle_s: float) -> list[Check]:
+    r"""The contact-point forms' rows at :data:`STIFF_SLIDE_CONTACT` as the checks, those at the
+    case's contact reported, where the latter exceed the bound.
+
+    Their residual is exactly :math:`A_u^{-1}(\ddot c - B g)` (the identity rows; the Coulomb form
+    adds its direction part, 0 on a planar arm): the solver's part is round-off (MuJoCo's solver
+    runs to convergence), so what exceeds the bound is :math:`\ddot c`, the pad's acceleration
+    through its soft surface, which vanishes in the rigid limit Eq. 1 is. The residual must
+    therefore fall as the contact stiffens (``over_default_rms`` < 1) and be within the bound at
+    the stiff contact. A stiff run without a steady sliding step cannot show that: its rows are
+    then nan and fail.
+
+    Args:
+        checks: The sliding rows at the case's contact.
+        stiff: The same sliding run at :data:`STIFF_SLIDE_CONTACT`.
+        resid: The soft-cone form's residual at the case's contact over its steady sliding steps, (S, p) [N].
+        settle_s: Start of the window [s].
+    """
+    in_window, _, slides = _steady_sliding(stiff, settle_s)
+    c = STIFF_SLIDE_CONTACT
+    where = (f" at the stiff contact (solref {c.timeconst_s:g} s, solimp {c.impedance[0]:g}, {c.impedance[1]:g})")
+    prefix = "eq1.sliding_stiff"
+    out = checks
+    for form in ("contact_point_jt", "soft_cone_jt"):
+        out = _premise_not_met(out, prefix=f"eq1.sliding.{form}.", why="the residual at the case's contact is its "
+                               f"softness, A^-1 c''; the bound is checked at the stiff contact ({prefix}.{form})")
+    out += _contact_checks(prefix, stiff, settle_s, required=False)
+    out.append(Check(f"{prefix}.steady_fraction", f"share of the steps after {settle_s:g} s of the run{where} where "
+                     "every brace slides steadily (as eq1.sliding.steady_fraction)", float(np.mean(slides[in_window])),
+                     "-"))
+    forms, _, cone = _contact_point_forms(stiff, slides, prefix=prefix, steady=True, where=where)
+    out += forms
+    out.append(Check(f"{prefix}.over_default_rms", f"RMS soft-cone residual{where} / at the case's contact: the "
+                     "residual is the softness and falls as the contact stiffens", max_rms(cone[slides])[1]
+                     / max_rms(resid)[1], "-", tolerance=1.0))
     return out
 
 
@@ -569,6 +672,9 @@ def run(traces: dict[str, Trace], *, quick: bool) -> Section:
         if fn is sticking and tangential_fails(c):   # the stiff contact decides (_stiff_contact)
             stiff = record(traces[name].case, contact=STIFF_CONTACT, tangential_rows=True)
             c, p = sticking(traces[name], settle_s=settle, stiff=stiff)
+        if fn is sliding and sliding_fails(c):       # the stiff time constant decides (_stiff_sliding)
+            stiff = record(traces[name].case, contact=STIFF_SLIDE_CONTACT, slide=SLIDE)
+            c, p = sliding(traces[name], settle_s=settle, stiff=stiff)
         checks += c
         plots.append(p)
     explanation = (
@@ -601,6 +707,11 @@ def run(traces: dict[str, Trace], *, quick: bool) -> Section:
         f"{RECONTACT_TIMECONSTS:g} contact time constants. While sliding, the soft contact's penetration (microns: "
         "the force law leaves the contact almost nothing to carry) can drift to zero and a pad leave its surface "
         "for single steps; the re-contact, like a switch of K, starts a soft-contact transient. The lift and the "
-        "share of steady steps are reported.",
+        "share of steady steps are reported. Where a contact-point form's residual exceeds the bound at the case's "
+        "contact it is that contact's softness, A^-1 c'' (the identity rows), which vanishes in the rigid limit: "
+        "the regime is re-run at the stiffest time constant of the soft-contact study "
+        f"({STIFF_SLIDE_CONTACT.timeconst_s:g} s, MuJoCo's default impedance; a stiffer impedance leaves a sliding "
+        "pad a micrometre of penetration and it chatters) and the bound is checked there (eq1.sliding_stiff rows; "
+        "over_default_rms < 1: the residual falls as the contact stiffens).",
     )
     return Section(KEY, TITLE, explanation, tuple(checks), tuple(plots))
