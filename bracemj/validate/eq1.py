@@ -421,7 +421,7 @@ def _stiff_contact(checks: list[Check], tr: Trace, stiff: Trace, resid: np.ndarr
     return out
 
 
-def _steady_sliding(tr: Trace, settle_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def steady_sliding(tr: Trace, settle_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The sliding run's step masks: the steps after ``settle_s``, (T,); each brace on MuJoCo's
     friction cone and slipping, (T, p); steady sliding, (T,): every brace slides in MuJoCo and in
     the controller (K on above its stick speed) and has for :data:`RECONTACT_TIMECONSTS` contact
@@ -442,7 +442,7 @@ def sliding(tr: Trace, *, settle_s: float, stiff: Trace | None = None) -> tuple[
     the same run at :data:`STIFF_SLIDE_CONTACT`, whose residuals carry the bound where those at the
     case's contact exceed it (:func:`_stiff_sliding`)."""
     speed = np.linalg.norm(tr.slip_m_per_s, axis=-1)
-    in_window, slides_each, slides = _steady_sliding(tr, settle_s)
+    in_window, slides_each, slides = steady_sliding(tr, settle_s)
     steady = bool(slides.any())  # else no step to check the sliding model on: figures only (nan)
     resid, soft, fric, solver = residual_split(tr)
     checks = _contact_checks("eq1.sliding", tr, settle_s, required=False)
@@ -628,7 +628,7 @@ def _stiff_sliding(checks: list[Check], stiff: Trace, resid: np.ndarray, *, sett
         resid: The soft-cone form's residual at the case's contact over its steady sliding steps, (S, p) [N].
         settle_s: Start of the window [s].
     """
-    in_window, _, slides = _steady_sliding(stiff, settle_s)
+    in_window, _, slides = steady_sliding(stiff, settle_s)
     c = STIFF_SLIDE_CONTACT
     where = (f" at the stiff contact (solref {c.timeconst_s:g} s, solimp {c.impedance[0]:g}, {c.impedance[1]:g})")
     prefix = "eq1.sliding_stiff"
