@@ -127,9 +127,10 @@ STIFF_CONTACT = ContactParams(timeconst_s=0.005, impedance=(0.99, 0.999))
 #: at the case's contact exceeds the bound it is A_u^-1 c'', the softness (the identity rows), and
 #: the bound is checked here (:func:`_stiff_sliding`). The rigid limit is approached through the
 #: time constant alone: :data:`STIFF_CONTACT`'s impedance (0.99, 0.999) shrinks the regularization
-#: R = (1 - d)/d A_ii with which the contact carries f_n, and the penetration it carries it at
-#: (R f_n / k, k = 1/(d_max t_c)^2), about tenfold (friction arm: R f_n 0.023 against 0.25 m/s^2,
-#: penetration 1.1 against 88 micrometres), while the paper's law, whose sliding term puts the
+#: R = (1 - d)/d A_ii with which the contact carries f_n tenfold (friction arm: R f_n 0.023 against
+#: 0.25 m/s^2 at its own contact) and, with the time constant (k = 1/(d_max t_c)^2), the penetration
+#: at which the pad carries f_n, about R f_n / k, eightyfold (median 1.1 against 88 micrometres),
+#: while the paper's law, whose sliding term puts the
 #: friction at the site and not at the contact point, drives the pad's normal acceleration by up to
 #: 0.27 m/s^2 there (the lever-arm part): the sliding pad then leaves its surface every few steps and
 #: no step is :data:`RECONTACT_TIMECONSTS` time constants past a re-contact, so the regime's premise
