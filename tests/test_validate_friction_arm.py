@@ -96,3 +96,14 @@ def test_stiff_sliding_figure_from_a_dense_recomputation(sliding_runs):
     assert np.max(np.abs(dense)) == pytest.approx(checks[f"eq1.sliding_stiff.soft_cone_jt.{SITE}.max_N"].value,
                                                   abs=eq1.IDENTITY_TOL_N)
     assert np.max(np.abs(dense)) <= eq1.SOFT_FRACTION_TOL * stiff.force_N[0]
+
+
+def test_friction_arm_validate_quick_passes():
+    """Every check of ``validate --quick`` passes on the friction arm, the sliding bound decided at
+    the stiff time constant (the suite re-runs the sliding regime there by itself)."""
+    from bracemj.validate import suite
+
+    sections, _ = suite.run_all(load_case(str(FRICTION_ARM)), quick=True)
+    checks = {c.name: c for s in sections for c in s.checks}
+    assert [n for n, c in checks.items() if c.passed is False] == []
+    assert checks[f"eq1.sliding_stiff.soft_cone_jt.{SITE}.max_fraction"].passed
