@@ -130,12 +130,12 @@ STIFF_CONTACT = ContactParams(timeconst_s=0.005, impedance=(0.99, 0.999))
 #: R = (1 - d)/d A_ii with which the contact carries f_n tenfold (friction arm: R f_n 0.023 against
 #: 0.25 m/s^2 at its own contact) and, with the time constant (k = 1/(d_max t_c)^2), the penetration
 #: at which the pad carries f_n, about R f_n / k, eightyfold (median 1.1 against 88 micrometres),
-#: while the paper's law, whose sliding term puts the
-#: friction at the site and not at the contact point, drives the pad's normal acceleration by up to
-#: 0.27 m/s^2 there (the lever-arm part): the sliding pad then leaves its surface every few steps and
-#: no step is :data:`RECONTACT_TIMECONSTS` time constants past a re-contact, so the regime's premise
-#: (steady sliding) is never met (measured: 88 % contact, no steady step in 12 s, at set-point speeds
-#: of 0.03, 0.06 and 0.1 m/s alike).
+#: while the paper's law, whose sliding term puts the friction at the site and not at the contact
+#: point, drives the pad's normal acceleration by up to 0.27 m/s^2 there (the lever-arm part). The
+#: sliding pad then leaves its surface every few steps and no step is :data:`RECONTACT_TIMECONSTS`
+#: time constants past a re-contact: the regime's premise, steady sliding, is never met (measured:
+#: no steady step at a set-point speed of 0.03 m/s in 12 s, contact on 88 % of the steps, nor at
+#: 0.06 and 0.1 m/s in the quick run).
 STIFF_SLIDE_CONTACT = ContactParams(timeconst_s=STIFF_CONTACT.timeconst_s)
 
 
@@ -631,7 +631,7 @@ def _stiff_sliding(checks: list[Check], stiff: Trace, resid: np.ndarray, *, sett
     """
     in_window, _, slides = steady_sliding(stiff, settle_s)
     c = STIFF_SLIDE_CONTACT
-    where = (f" at the stiff contact (solref {c.timeconst_s:g} s, solimp {c.impedance[0]:g}, {c.impedance[1]:g})")
+    where = f" at the stiff contact (solref {c.timeconst_s:g} s, solimp {c.impedance[0]:g}, {c.impedance[1]:g})"
     prefix = "eq1.sliding_stiff"
     out = checks
     for form in ("contact_point_jt", "soft_cone_jt"):
