@@ -12,7 +12,7 @@ import pytest
 
 from bracemj.core.case import PAPER_MOTOR, paper_case
 from bracemj.core.model import build_model
-from bracemj.core.sensors import CommandHold, SensorChain, Sensors
+from bracemj.core.sensors import CommandHold, SensorChain, Sensors, velocity_lag_rad
 from bracemj.errors import CaseError, ModelError
 
 N_JOINTS = 4
@@ -173,6 +173,61 @@ def test_zero_order_hold_over_each_control_period():
         applied.append(float(hold.held[0]))
     expected = [float(step // per) for step in range(6 * per)]  # period p gets the command of p - 1 (0 first)
     assert applied == expected
+
+
+#: A sine of 64 control periods of 2 ms (an integer number of periods per cycle: the fit below
+#: over whole cycles is exact) [Hz].
+LAG_HZ = 7.8125
+#: Cycles the filter's transient gets before the fit ((1 - alpha)^k < 1e-13 for every case) and fitted.
+SETTLE_CYCLES, FIT_CYCLES = 20, 10
+
+
+@pytest.mark.parametrize("keys", [
+    {"velocity_filter_Hz": 10.0, "control_period_s": 0.002, "delay_periods": 1},   # set A's
+    {"velocity_filter_Hz": 20.0, "control_period_s": 0.001, "delay_periods": 2},
+    {"velocity_filter_Hz": 1e9, "control_period_s": 0.002},                         # alpha = 1: the raw difference
+    {"control_period_s": 0.002, "delay_periods": 3},                                # the plant's velocity
+])
+def test_velocity_lag_is_the_chain_and_holds_own(keys):
+    """A sine's velocity through :class:`SensorChain` (the exact angle, differenced and filtered), its
+    :class:`CommandHold` and the hold over each period: the held signal's fundamental, integrated in
+    closed form over each period (int cos = sin difference / omega), lags the plant's velocity
+    omega cos(omega t) by velocity_lag_rad, to rounding (the fit sums 640 periods of O(1) terms)."""
+    sensors = Sensors(**keys)
+    period = sensors.control_period_s
+    readings = SensorChain(sensors=sensors, timestep_s=period, gear_ratio=1.0, n=1)
+    hold = CommandHold(delay_periods=sensors.delay_periods, initial=np.zeros(1))
+    omega = 2 * math.pi * LAG_HZ
+    per_cycle = round(1.0 / (LAG_HZ * period))
+    total = (SETTLE_CYCLES + FIT_CYCLES) * per_cycle
+    t = np.arange(total + 1) * period
+    held = np.empty(total)
+    for k in range(total):
+        m = readings.measure(np.array([math.sin(omega * t[k])]), np.zeros(1),
+                             qdot_rad_per_s=np.array([omega * math.cos(omega * t[k])]))
+        held[k] = hold.push(m.qdot_rad_per_s)[0]
+    fit = slice(SETTLE_CYCLES * per_cycle, total)
+    c = (held[fit] * np.diff(np.sin(omega * t))[fit]).sum() / omega      # int u cos(omega t) dt
+    s_ = -(held[fit] * np.diff(np.cos(omega * t))[fit]).sum() / omega    # int u sin(omega t) dt
+    lag = math.atan2(s_, c)                                               # u ~ A cos(omega t - lag)
+    assert lag == pytest.approx(velocity_lag_rad(sensors, timestep_s=period, frequency_Hz=LAG_HZ), abs=1e-9)
+
+
+def test_velocity_lag_at_low_frequency_is_the_delays_and_the_filters_time_constant():
+    """phi / omega -> T (1 + d) + T_f as f -> 0 (difference T/2, hold T/2, delay d T, and the
+    discrete filter's group delay T_f = T (1 - alpha) / alpha = T / (e^x - 1), x = 2 pi f_v T,
+    = 1 / (2 pi f_v) - T/2 + T x / 12 - T x^3 / 720 + ...); at 0.01 Hz the next terms are
+    (omega T_f)^2 ~ 1e-7 relative. Ideal sensors: MuJoCo's own hold of a physics step, omega h / 2."""
+    f_v, period, delay = 10.0, 0.002, 1
+    sensors = Sensors(velocity_filter_Hz=f_v, control_period_s=period, delay_periods=delay)
+    x = 2 * math.pi * f_v * period
+    filter_s = period / math.expm1(x)
+    omega = 2 * math.pi * 0.01
+    assert velocity_lag_rad(sensors, timestep_s=H_S, frequency_Hz=0.01) / omega == pytest.approx(
+        period * (1 + delay) + filter_s, rel=1e-6)
+    assert filter_s - (1 / (2 * math.pi * f_v) - period / 2) == pytest.approx(period * x / 12, abs=period * x**3 / 720)
+    assert velocity_lag_rad(Sensors(), timestep_s=H_S, frequency_Hz=5.0) == pytest.approx(2 * math.pi * 5.0 * H_S / 2,
+                                                                                            rel=1e-12)
 
 
 def test_control_period_must_be_a_whole_number_of_steps():

@@ -128,6 +128,41 @@ class Sensors:
         return steps
 
 
+def velocity_lag_rad(sensors: Sensors, *, timestep_s: float, frequency_Hz: float) -> float:
+    r"""Phase lag [rad] of the velocity a law acts with behind the plant's velocity, at f: the
+    reading (the differenced encoder angle through the filter, each period), the command's
+    ``delay_periods`` and its zero-order hold (whose fundamental lags half a period):
+
+    .. math::
+        \phi(f) = -\arg \frac{\alpha\,(1 - e^{-j\omega T})}{j\omega T\,\big(1 - (1 - \alpha)\,e^{-j\omega T}\big)}
+        + \omega T\,(d + \tfrac12),\qquad \omega = 2\pi f,
+
+    α the filter's (1 without one). The first term is the reading's exact discrete response to a
+    sampled sine (at low f, ωT/2 of the difference plus the filter's ω / (2π f_v)); it is 0 when the
+    velocity is the plant's (:attr:`Sensors.velocity_from_encoder` False). Every physics step is
+    also held by MuJoCo, so ideal sensors lag ω h / 2.
+
+    Args:
+        sensors: The ``[sensors]`` table.
+        timestep_s: The physics step h [s].
+        frequency_Hz: f [Hz], >= 0.
+
+    Raises:
+        CaseError: ``control_period_s`` is not a whole multiple of ``timestep_s``, or ``frequency_Hz``
+            is not a number >= 0.
+    """
+    period_s = sensors.steps_per_period(timestep_s) * timestep_s
+    omega = 2.0 * math.pi * number(frequency_Hz, what="frequency_Hz", low=0)
+    hold = omega * period_s * (sensors.delay_periods + 0.5)
+    if not sensors.velocity_from_encoder or omega == 0.0:
+        return hold
+    f = sensors.velocity_filter_Hz
+    alpha = 1.0 if f is None else -math.expm1(-2.0 * math.pi * f * period_s)
+    z = np.exp(-1j * omega * period_s)
+    reading = alpha * (1.0 - z) / (1j * omega * period_s * (1.0 - (1.0 - alpha) * z))
+    return hold - float(np.angle(reading))
+
+
 class Measurement(NamedTuple):
     """One control period's readings, per joint.
 
