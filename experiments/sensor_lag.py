@@ -84,7 +84,8 @@ def outcome(case: Case) -> str:
         return "diverges"
     b = s.braces[0]
     return (f"{b.normal_force_error_mean_after_3s_N:+.2f}, {b.normal_force_error_max_after_3s_N:.2f}, "
-            f"{1e3 * s.hand_error_rms_after_3s_m:.2f}, {s.energy_after_3s_J:.1f}")
+            f"{1e3 * s.hand_error_rms_after_3s_m:.2f}, {s.energy_after_3s_J:.1f}"
+            + ("" if s.status == "ok" else f" ({s.status})"))
 
 
 def main() -> None:
@@ -100,14 +101,20 @@ def main() -> None:
         return case_from_args(build_parser().parse_args(argv))
 
     a = case_of(SETS["A"])
-    f_mode, growth, start = mode(*trace_velocity(a.replace(duration_s=min(args.duration, 5.0))))
-    print(f"A's mode: {f_mode:.2f} Hz, growth {growth:+.2f} /s (doubling in {math.log(2) / growth:.2f} s), "
-          f"joint {MODE_JOINT + 1}'s band rms {start:.3f} rad/s at {MODE_WINDOW_S[0]:g} s\n")
+    for name in ("A", "C"):
+        traced = case_of(SETS[name]).replace(duration_s=min(args.duration, 5.0))
+        found = mode(*trace_velocity(traced))
+        if name == "A":
+            f_mode = found[0]
+        print(f"{name}'s band {MODE_BAND_HZ[0]:g}-{MODE_BAND_HZ[1]:g} Hz: peak {found[0]:.2f} Hz, growth "
+              f"{found[1]:+.2f} /s, joint {MODE_JOINT + 1}'s rms {found[2]:.3f} rad/s at {MODE_WINDOW_S[0]:g} s")
+    print()
     sensors = a.sensors
     variants = (("A", {}), ("1000 counts (C's)", {"encoder_counts_per_rev": 1000}),
                 ("8000 counts", {"encoder_counts_per_rev": 8000}), ("20 Hz filter (C's)", {"velocity_filter_Hz": 20.0}),
                 ("16 Hz filter", {"velocity_filter_Hz": 16.0}), ("14 Hz filter", {"velocity_filter_Hz": 14.0}),
                 ("1 ms period", {"control_period_s": 0.001}), ("no delay", {"delay_periods": 0}),
+                ("1 ms period, 13 Hz filter", {"control_period_s": 0.001, "velocity_filter_Hz": 13.0}),
                 ("1 ms, no delay", {"control_period_s": 0.001, "delay_periods": 0}),
                 ("the 10 Hz filter alone (1 ms, no delay, no encoder)",
                  {"control_period_s": None, "delay_periods": 0, "encoder_counts_per_rev": None}),
