@@ -93,11 +93,14 @@ def _run(case: Case) -> tuple[sim.Result, float] | Exception:
 
 def energy_split(result: sim.Result) -> dict[str, np.ndarray | float]:
     """E* per joint [J], its copper R I² and mechanical k K q̇ I parts [J] (their sum is E* up to the
-    windings' stored ½ L I² and the current's curvature within a step), and the copper of the current
-    above :data:`NOISE_HZ` [J], all after :data:`SETTLE_S`, on the PLANT's motors."""
+    windings' stored ½ L I² and the current's curvature within a step), the copper of the current
+    above :data:`NOISE_HZ` [J] and that part's rms per joint [A], the law's torque above it (rms per
+    joint [N m]), all after :data:`SETTLE_S` on the PLANT's motors, and E*_sum per lap of the
+    trajectory from :data:`SETTLE_S` [J] (the last lap may be short)."""
     arm, x, h = build_model(result.case), result.series, result.case.timestep_s
     resistance, inductance, constant, gear = arm.resistance_ohm, arm.inductance_H, arm.motorconst_Nm_per_A, arm.gear
-    current, late = x["current_A"], x["t_s"] >= SETTLE_S - 0.5 * h
+    t, current = x["t_s"], x["current_A"]
+    late = t >= SETTLE_S - 0.5 * h
     before = np.vstack([np.zeros((1, current.shape[1])), current[:-1]])
     energy = step_energy(voltage_V=x["voltage_V"], current_before_A=before, current_after_A=current,
                          joint_velocity_rad_per_s=x["qdot_rad_per_s"], resistance_ohm=resistance,
@@ -105,13 +108,21 @@ def energy_split(result: sim.Result) -> dict[str, np.ndarray | float]:
     copper = resistance * (before**2 + before * current + current**2) / 3.0 * h   # I linear over the step
     mechanical = gear * constant * x["qdot_rad_per_s"] * 0.5 * (before + current) * h
     sos = signal.butter(NOISE_ORDER, NOISE_HZ, fs=1.0 / h, output="sos")
-    noise = current - signal.sosfiltfilt(sos, current, axis=0)
+
+    def above(y: np.ndarray) -> np.ndarray:
+        return (y - signal.sosfiltfilt(sos, y, axis=0))[late]
+
+    noise, torque_noise = above(current), above(x["torque_Nm"])
+    lap = np.floor((t[late] - SETTLE_S + 0.5 * h) / result.case.trajectory.period_s).astype(int)
     return {"energy_J": energy[late].sum(axis=0), "copper_J": copper[late].sum(axis=0),
-            "mechanical_J": mechanical[late].sum(axis=0), "noise_copper_J": (resistance * noise[late] ** 2 * h).sum(),
-            "noise_rms_A": np.sqrt((noise[late] ** 2).mean(axis=0))}
+            "mechanical_J": mechanical[late].sum(axis=0), "noise_copper_J": (resistance * noise**2 * h).sum(),
+            "noise_rms_A": np.sqrt((noise**2).mean(axis=0)),
+            "torque_noise_rms_Nm": np.sqrt((torque_noise**2).mean(axis=0)),
+            "lap_energy_J": np.bincount(lap, weights=energy[late].sum(axis=1))}
 
 
 def _row(label: str, run: tuple[sim.Result, float] | Exception, reference_J: float) -> str:
+    """One run's row of the table (:func:`energy_split`, the force errors, the correction), or where it stopped."""
     if isinstance(run, Exception):
         return f"| {label} | stops: {run} |"
     result, correction = run
@@ -119,8 +130,10 @@ def _row(label: str, run: tuple[sim.Result, float] | Exception, reference_J: flo
     e = float(split["energy_J"].sum())
     joints = ", ".join(f"{v:.0f}" for v in split["energy_J"])
     noise = ", ".join(f"{v:.2f}" for v in split["noise_rms_A"])
+    torque = ", ".join(f"{v:.2f}" for v in split["torque_noise_rms_Nm"])
+    laps = ", ".join(f"{v:.0f}" for v in split["lap_energy_J"])
     return (f"| {label} | {e:.1f} ({100 * (e / reference_J - 1):+.1f} %) | {joints} | {split['copper_J'].sum():.1f} | "
-            f"{split['mechanical_J'].sum():.1f} | {split['noise_copper_J']:.1f} | {noise} | "
+            f"{split['mechanical_J'].sum():.1f} | {split['noise_copper_J']:.1f} | {noise} | {torque} | {laps} | "
             f"{b.normal_force_error_mean_after_3s_N:+.2f} | {b.normal_force_error_max_after_3s_N:.2f} | "
             f"{'' if math.isnan(correction) else f'{correction:+.2f}'} |")
 
@@ -156,9 +169,9 @@ def main() -> None:
     reference = plant_reference(case)
     print(_identified(case), "\n", flush=True)
     print("| run | E*_sum [J] (vs the plant's reference) | E* per joint [J] | copper [J] | mechanical [J] | "
-          f"copper above {NOISE_HZ:g} Hz [J] | current rms above {NOISE_HZ:g} Hz [A] | mean f err [N] | "
-          "max f err [N] | f_cmd − f_nd [N] |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          f"copper above {NOISE_HZ:g} Hz [J] | current rms above {NOISE_HZ:g} Hz [A] | the law's torque rms above "
+          f"{NOISE_HZ:g} Hz [N m] | E*_sum per lap [J] | mean f err [N] | max f err [N] | f_cmd − f_nd [N] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     ref = _run(reference)
     ref_J = ref[0].summary.energy_after_3s_J
     plain = _run(case)
