@@ -23,10 +23,12 @@ from scipy import signal
 import bracemj.engine.simulate as sim
 from bracemj.cli.main import build_parser, case_from_args
 from bracemj.core.case import Case
-from bracemj.core.model import build_model
+from bracemj.core.model import build_model, site_plane_normal, task_axes
 from bracemj.core.sensors import Sensors, velocity_lag_rad
 from bracemj.engine.loop import ClosedLoop
 from bracemj.errors import ContactLostWarning, ControllabilityLost, SimulationDiverged
+from bracemj.law.build import initial_data
+from bracemj.law.gains import task_inertia
 
 #: The band the mode is looked for in [Hz]: above the hand task's 3 Hz (1 / (2 pi 52 ms)), below
 #: the 2 ms period's Nyquist frequency's tenth.
@@ -71,6 +73,22 @@ def mode(t: np.ndarray, v: np.ndarray) -> tuple[float, float, float]:
     growth = float(np.polyfit(t[w], np.log(envelope), 1)[0])
     first = t[w] < t[w][0] + 0.2
     return float(f[inside][np.argmax(p[inside])]), growth, float(np.sqrt((band[w][first] ** 2).mean()))
+
+
+def task_frequencies_Hz(case: Case) -> dict[str, float]:
+    """The natural frequencies sqrt(K_p / Lambda) / (2 pi) at q0 [Hz] of the hand task and of the first
+    brace's tangential task (along y, the paper's table), on the MJCF's arm (the contact law's
+    current loop has its corner at the hand's: T_c = 1 / omega_h on a measured state)."""
+    ideal = case.replace(plant=type(case.plant)(), model=type(case.model)(), sensors=Sensors())
+    arm = build_model(ideal)
+    data = initial_data(ideal, arm)
+    hand = task_inertia(arm.model, data, site=arm.hand_site,
+                        rows=task_axes(site_plane_normal(arm.model, data, arm.hand_site)))
+    brace = case.braces[0]
+    site = arm.model.site(brace.site).id
+    along = task_inertia(arm.model, data, site=site, rows=np.array([[0.0, 1.0, 0.0]]))
+    return {"hand": math.sqrt(case.trajectory.kp_N_per_m / hand) / (2 * math.pi),
+            "brace (tangential)": math.sqrt(brace.kp_N_per_m / along) / (2 * math.pi)}
 
 
 def outcome(case: Case) -> str:
@@ -132,6 +150,13 @@ def main() -> None:
         s = case_of(options).sensors if options else Sensors()
         lag = math.degrees(velocity_lag_rad(s, timestep_s=a.timestep_s, frequency_Hz=f_mode))
         print(f"| ({label}'s sensors) | {lag:.1f} | | |")
+    print("\n| task | natural frequency at q0 [Hz] | velocity lag: exact arm, B, paper-real, C, A [deg] |")
+    print("|---|---|---|")
+    sets = [Sensors(), *(case_of(SETS[n]).sensors for n in ("B", "paper-real", "C", "A"))]
+    for task, f in task_frequencies_Hz(a).items():
+        lags = ", ".join(f"{math.degrees(velocity_lag_rad(x, timestep_s=a.timestep_s, frequency_Hz=f)):.1f}"
+                         for x in sets)
+        print(f"| {task} | {f:.2f} | {lags} |")
     half = a.replace_trajectory(kd_Ns_per_m=a.trajectory.kd_Ns_per_m / 2)
     print(f"\nA with the hand's K_d halved ({half.trajectory.kd_Ns_per_m:g} N s/m): {outcome(half)}; --robust: "
           f"{outcome(half.replace(robust=True))}; the exact arm with it: {outcome(case_of('--kd-hand 50'))}")
