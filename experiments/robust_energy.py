@@ -11,6 +11,7 @@ The runs separate the plant from the sensors and the mitigation:
   itself needs for the task under this law);
 - the same at the mean brace force the set reaches without ``--robust`` (what pressing harder saves);
 - the plant with its exact model and the set's sensors, without and with ``--robust``;
+- the plant with ideal sensors and ``--robust`` (the model identified from exact readings);
 - the set without and with ``--robust``;
 - the exact arm with the set's sensors and ``--robust``.
 
@@ -181,6 +182,7 @@ def main() -> None:
              reference.replace_brace(0, force_N=reference.braces[0].force_N + pressed)),
             ("the plant, its exact model, the set's sensors", reference.replace(sensors=case.sensors)),
             ("the same, --robust", reference.replace(sensors=case.sensors, robust=True)),
+            ("the plant, ideal sensors, --robust (the model identified)", case.replace(sensors=Sensors(), robust=True)),
             (args.set, plain), (f"{args.set} --robust", case.replace(robust=True)),
             ("exact arm, the set's sensors, --robust", exact.replace(sensors=case.sensors, robust=True)))
     for label, run in runs:
