@@ -7,6 +7,7 @@ no (patched here to say no)."""
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -156,3 +157,23 @@ def test_the_block_is_not_taken_where_the_python_path_is_needed(monkeypatch):
     monkeypatch.setattr(block.mjc, "constraint_fields", lambda data: None)
     assert not block.applies(ClosedLoop(arm, case))
     assert block.applies(ClosedLoop(build_model(case), case))   # (no joint-side rows: not asked)
+
+
+def test_a_divergence_whose_reset_loses_the_rank_is_reported_as_the_divergence():
+    """MuJoCo resets a diverged simulation (``mj_resetData``, then the warning's count + 1, the
+    time back to 0); where B has no rank in the reset posture, the next law call finds rank 0
+    before the next warning check. The error must be the divergence, by the steps taken, not a
+    rank loss at the reset's t. The reset is done here as MuJoCo does it, between two blocks, in
+    the upright posture (rank 0)."""
+    h = paper_case().timestep_s
+    for per_step in (False, True):
+        d, _ = _driver(paper_case().replace(duration_s=0.2), per_step=per_step)
+        d.advance(3)
+        data = d.loop.data
+        mujoco.mj_resetData(d.loop.arm.model, data)
+        data.qpos[:] = UPRIGHT_RAD
+        data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number += 1
+        with pytest.raises(SimulationDiverged) as err:
+            d.advance(50)
+        assert "BADQACC" in str(err.value)
+        assert err.value.time_s == pytest.approx(3 * h)   # the steps taken; data.time was reset to 0

@@ -17,9 +17,11 @@ hands over its buffers (``block_record``, a :class:`~bracemj.engine.block.BlockR
 (:class:`~bracemj.engine.block.CompiledBlock`) with the same steps, records, checks and errors.
 The driver checks MuJoCo's warning counters
 (:meth:`~bracemj.engine.loop.ClosedLoop.check`) every :data:`~bracemj.engine.loop.CHECK_EVERY_STEPS`
-steps and at the end of every block, for every user; a probe that finds the state non-finite
-raises :class:`~bracemj.errors.SimulationDiverged` itself. A probe stops a run early by raising
-:class:`StopRun` from ``after_step`` (the block then ends with that step) or ``after_block``.
+steps, at the end of every block and before it reports a lost rank (MuJoCo resets the data of a
+simulation that diverged, and the reset arm has lost its contact), for every user; a probe that
+finds the state non-finite raises :class:`~bracemj.errors.SimulationDiverged` itself. A probe
+stops a run early by raising :class:`StopRun` from ``after_step`` (the block then ends with that
+step) or ``after_block``.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from typing import Any
 from bracemj.core import compat
 from bracemj.engine import block
 from bracemj.engine.loop import CHECK_EVERY_STEPS, ClosedLoop
+from bracemj.errors import ControllabilityLost
 
 #: Steps per block when the caller names none (a block's buffers are all a recording probe
 #: holds beyond its kept samples).
@@ -95,6 +98,9 @@ class Driver:
         except StopRun:
             k += 1
             self.stopped = True
+        except ControllabilityLost:
+            loop.check(messages, time_s=k * h)   # a divergence MuJoCo reset the data for comes first
+            raise
         return self._end_block(k0, k)
 
     def _advance_compiled(self, count: int) -> int:
@@ -102,8 +108,12 @@ class Driver:
         k0, rec = self.k, self._recorder
         result = self._compiled.run(k0=k0, i0=rec.begin(), count=count)
         rec.took(result.steps)
-        self.loop.took_steps(result.steps, status=result.status, time_s=result.time_s)   # (may raise)
         k = k0 + result.steps
+        try:
+            self.loop.took_steps(result.steps, status=result.status, time_s=result.time_s)
+        except ControllabilityLost:
+            self.loop.check(self._messages, time_s=k * self._h)   # as in advance
+            raise
         if result.warned:
             self.loop.check(self._messages, time_s=k * self._h)
         return self._end_block(k0, k)
