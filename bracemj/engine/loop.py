@@ -313,11 +313,11 @@ class ClosedLoop:
 
     def _lost(self, cmd: Command) -> None:
         """Raise :class:`ControllabilityLost` for ``cmd``'s rank."""
-        d, p = self.data, self.controller.p
-        raise ControllabilityLost(
-            f"rank(B) = {int(cmd.rank_B[0])} < p = {p} at t = {d.time:.3f} s: a brace's normal "
-            "force is not controllable there (its row of B depends on the others'); move the braces apart",
-            time_s=float(d.time), rank=int(cmd.rank_B[0]))
+        d, p, rank = self.data, self.controller.p, int(cmd.rank_B[0])
+        why = ("no joint moves the brace along its surface's normal in this posture (singular for it)" if p == 1 else
+               "a brace's row of B vanishes or depends on the others'; move the braces apart")
+        raise ControllabilityLost(f"rank(B) = {rank} < p = {p} at t = {d.time:.3f} s: the normal force is not "
+                                  f"controllable there: {why}", time_s=float(d.time), rank=rank)
 
     def _fill_record(self, state: State, cmd: Command) -> None:
         """:attr:`record` from a step computed by the controller in Python."""
