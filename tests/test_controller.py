@@ -350,3 +350,18 @@ def test_bandwidth_gains_follow_the_task_space_inertia():
         lam = np.trace(np.linalg.inv(wj @ np.linalg.inv(mass) @ wj.T)) / rows.shape[0]
         np.testing.assert_allclose(task.kp_N_per_m, [lam * omega ** 2], rtol=1e-10)
         np.testing.assert_allclose(task.kd_Ns_per_m, [2.0 * zeta * lam * omega], rtol=1e-10)
+
+
+def test_bandwidth_gains_refuse_a_row_no_joint_moves():
+    """The paper's arm moves in the y-z plane: along x its hand has no mobility (W J M^-1 J^T W^T = 0
+    to round-off), so no K_p = Λ ω² exists there; the y row beside it has one."""
+    from bracemj.errors import ModelError
+    from bracemj.law.build import initial_data
+    from bracemj.law.gains import task_inertia
+
+    case = paper_case()
+    arm = build_model(case)
+    d = initial_data(case, arm)
+    assert task_inertia(arm.model, d, site=arm.hand_site, rows=np.array([[0.0, 1.0, 0.0]])) > 0.0
+    with pytest.raises(ModelError, match="no joint moves it along a direction of its task rows"):
+        task_inertia(arm.model, d, site=arm.hand_site, rows=np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))

@@ -25,17 +25,29 @@ import mujoco
 import numpy as np
 
 from bracemj.core import compat
+from bracemj.errors import ModelError
 
 
 def task_inertia(model: mujoco.MjModel, data: mujoco.MjData, *, site: int, rows: np.ndarray) -> float:
-    """\\bar\\Lambda of the rows ``rows`` (d, 3) [-] at site ``site`` [kg] (``data`` forwarded)."""
+    """\\bar\\Lambda of the rows ``rows`` (d, 3) [-] at site ``site`` [kg] (``data`` forwarded).
+
+    tr(Λ) is the sum of the reciprocal eigenvalues of the symmetric W J M^-1 J^T W^T [1/kg].
+
+    Raises:
+        ModelError: A direction of the rows that no joint moves (an eigenvalue within round-off,
+            nv eps of the largest, of zero): its inertia, and so its gains, are unbounded.
+    """
     jac = np.zeros((3, model.nv))
     compat.site_jacobian(model, data, jac, site)
     wj = rows @ jac
     minv_jt = np.zeros_like(wj)
     compat.solve_mass(model, data, minv_jt, np.ascontiguousarray(wj))
-    lam = np.linalg.inv(wj @ minv_jt.T)
-    return float(np.trace(lam) / rows.shape[0])
+    mobility = np.linalg.eigvalsh(0.5 * (wj @ minv_jt.T + minv_jt @ wj.T))   # [1/kg], ascending
+    if not mobility[0] > model.nv * np.finfo(float).eps * mobility[-1]:
+        raise ModelError(f"site {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_SITE, site)!r}: no joint moves it "
+                         f"along a direction of its task rows {np.round(rows, 6).tolist()}, so no bandwidth has "
+                         "gains there; give K_p and K_d instead, or rows the joints move")
+    return float(np.sum(1.0 / mobility) / rows.shape[0])
 
 
 def task_gains(model: mujoco.MjModel, data: mujoco.MjData, *, site: int, rows: np.ndarray, bandwidth_Hz: float,
