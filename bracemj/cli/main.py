@@ -19,7 +19,7 @@ from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from bracemj.cli.text import fmt, format_summary, run_progress, unreachable_part
+from bracemj.cli.text import fmt, format_summary, indeterminacy_line, run_progress, unreachable_part
 from bracemj.core.case import CONTROLLERS, FORCE_LAWS, did_you_mean
 from bracemj.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, BracemjError, SimulationDiverged, one_line
 
@@ -199,7 +199,8 @@ def _robot_overrides(case, args: argparse.Namespace):
 
 def case_from_args(args: argparse.Namespace):
     """Load the case, apply the override options and check the result (its model builds and
-    has joints enough for its tasks, :func:`~bracemj.core.model.check_task_rows`) before any work.
+    has joints enough for its tasks, :func:`~bracemj.core.model.check_task_rows`) before any work,
+    and warn of every brace whose normal force is statically indeterminate at q0.
 
     Options the command's parser does not have (see ``add_case_arguments(only=...)``) leave
     the case's values."""
@@ -247,8 +248,21 @@ def case_from_args(args: argparse.Namespace):
     for i in range(len(case.braces) if every_brace else 0):
         case = case.replace_brace(i, **every_brace)
     case = _robot_overrides(case, args)
-    check_task_rows(case, build_model(case))  # the model's own checks and the rank rule, before any work
+    arm = build_model(case)
+    check_task_rows(case, arm)  # the model's own checks and the rank rule, before any work
+    _warn_indeterminate(case, arm)
     return case
+
+
+def _warn_indeterminate(case, arm) -> None:
+    """One warning line on stderr per brace whose normal force is statically indeterminate at q0."""
+    from bracemj.core.determinacy import brace_determinacy
+    from bracemj.law.build import initial_data
+
+    if case.braced:
+        for d in brace_determinacy(case, arm.model, initial_data(case, arm)):
+            if not d.determined:
+                sys.stderr.write(f"bracemj: warning: {indeterminacy_line(d)}\n")
 
 
 def add_cases_parser(subparsers: argparse._SubParsersAction) -> None:

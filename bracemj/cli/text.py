@@ -13,6 +13,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from bracemj.core.case import Case
+    from bracemj.core.determinacy import Determinacy
     from bracemj.core.model import Arm
     from bracemj.engine.summary import RunSummary
 
@@ -76,6 +77,17 @@ def unreachable_part(case: Case, arm: Arm) -> str:
     beyond = f"brace {case.braces[-1].site!r}" if case.braces else "the first joint"
     return (f"{fmt(100 * (1 - inside.mean()), '%')} of the hand's circle is beyond the reach of the links after "
             f"{beyond}: in each {fmt(period, 's')} period " + "; ".join(arcs) + "; the hand cannot follow it there")
+
+
+def indeterminacy_line(d: Determinacy) -> str:
+    """The one-line warning of a brace whose normal force the joint torques do not fix at q0:
+    the unmovable direction d* [-], its normal component s [-], mu [-] and the band of f_n [N]."""
+    high = "unbounded" if not math.isfinite(d.band_N[1]) else fmt(d.band_N[1])
+    return (f"brace {d.site!r}: its normal force is statically indeterminate at q0: the joints cannot move it "
+            f"along ({fmt_many(d.closest, figures=3)}), {fmt(d.normal_component, figures=3)} of it along "
+            f"the normal, so the friction along it (mu {fmt(d.friction)}) acts on the joints like normal force: "
+            f"f_n may be anywhere in [{fmt(d.band_N[0])}, {high}] N for f_nd {fmt(d.force_N, 'N')} "
+            f"(docs/cases.md, statically indeterminate braces)")
 
 
 def format_summary(summary: RunSummary, *, unreachable: str | None = None) -> str:

@@ -18,10 +18,11 @@ import numpy as np
 from bracemj import __version__
 from bracemj.core import compat
 from bracemj.core.case import SETTLE_TIME_S, Case
+from bracemj.core.determinacy import brace_determinacy
 from bracemj.core.energy import step_energy
 from bracemj.core.model import Arm
 from bracemj.core.surfaces import Surface
-from bracemj.law.build import trajectory_reachable
+from bracemj.law.build import initial_data, trajectory_reachable
 
 
 def versions() -> dict[str, str]:
@@ -72,6 +73,11 @@ class BraceSummary:
             +-frictionloss F_k (:meth:`bracemj.engine.simulate.Eq1Residuals.add`).
         normal_force_error_mean_after_3s_N: Mean of f_n - f_nd after 3 s, signed [N].
         normal_force_error_max_after_3s_N: max |f_n - f_nd| after 3 s [N].
+        normal_force_determined: Whether the joint torques fix f_n at q0 (False: the friction
+            along a direction the joints cannot move the site acts like normal force;
+            :mod:`bracemj.core.determinacy`).
+        normal_force_band_N: [low, high] [N], the normal forces the friction cone allows at f_nd
+            at q0 (high None: unbounded); [f_nd, f_nd] when determined.
     """
 
     site: str
@@ -90,6 +96,8 @@ class BraceSummary:
     friction_band_N: list[float] | None = None
     normal_force_error_mean_after_3s_N: float | None = None
     normal_force_error_max_after_3s_N: float | None = None
+    normal_force_determined: bool | None = None
+    normal_force_band_N: list[float | None] | None = None
 
 
 @dataclasses.dataclass
@@ -143,6 +151,11 @@ class RunSummary:
         """"contact-lost" if a brace lifted off at any time after contact was made (the
         start-up transient included), else the run's ``status``; from a ``to_dict()``."""
         return "contact-lost" if summary["status"] == "ok" and summary.get("contact_lost_s") else summary["status"]
+
+
+def _finite(value: float) -> float | None:
+    """``value``, or None for an unbounded one (summary.json has no infinity)."""
+    return value if math.isfinite(value) else None
 
 
 class RunningSummary:
@@ -281,6 +294,7 @@ class RunningSummary:
                 return None if diverged else x
 
             braces = []
+            statics = brace_determinacy(case, arm.model, initial_data(case, arm)) if braced else []
             for j, b in enumerate(case.active_braces):
                 lost, lost_late, first, made = self._contact(i, j, steps)
                 braces.append(BraceSummary(
@@ -299,6 +313,8 @@ class RunningSummary:
                     normal_force_error_max_after_3s_N=ok(
                         float(max(self.normal_max[i, j] - b.force_N, b.force_N - self.normal_min[i, j]))
                         if has_late else None),
+                    normal_force_determined=statics[j].determined if statics else None,
+                    normal_force_band_N=[statics[j].band_N[0], _finite(statics[j].band_N[1])] if statics else None,
                 ))
             lost, lost_late, first, made = self._contact(i, self.p, steps) if braced else (None, None, None, None)
             # One rule everywhere: a lift-off counts once the E* window has started (t >= 3 s); one
