@@ -7,6 +7,7 @@ MuJoCo's own kinematics of the unedited URDF, and the initial posture against it
 from __future__ import annotations
 
 import importlib.metadata
+import math
 
 import mujoco
 import numpy as np
@@ -34,6 +35,8 @@ UR5_ARMATURE_KGM2 = 0.1
 POSE_TOL = 1e-12
 #: The IK's Gauss-Newton finish converges to its 1e-9 m tolerance.
 POSTURE_TOL_M = 1e-9
+#: Unit vectors from an SVD and from differences of metre-scale positions: a few eps (2.2e-16).
+ROUND_OFF = 1e-14
 
 
 @pytest.mark.parametrize(("name", "dofs"), [("ur5", 6), ("panda", 7)])
@@ -94,17 +97,49 @@ GEAR_RULE_POINTS = 9
 FORCE_ROUNDING_N = 10.0
 
 
-def test_ur5_table_is_where_lift_0_9_puts_the_elbow():
-    """MuJoCo's kinematics of the URDF (no bracemj edit but the mesh paths): the elbow joint's
-    centre at pan 0, lift 0.9 rad is the brace target, and the table's plane passes through it."""
+#: The URDF's pi/2 (rpy="0.0 1.57079632679 0.0" of the shoulder-lift joint) is 4.9e-12 rad short
+#: of pi/2, so at lift 0 the upper arm's end is 0.425 m x that below the lift axis's height.
+URDF_HALF_PI = 1.57079632679
+UR5_UPPER_ARM_M = 0.425
+
+
+def test_ur5_table_passes_through_the_upper_arms_end_at_lift_0():
+    """MuJoCo's kinematics of the URDF (no bracemj edit but the mesh paths): at pan 0, lift 0 the
+    brace point (upper_arm_link's end, on its axis) is the target, at the shoulder-lift axis's
+    height, and the table's plane passes through it."""
     case = load_case("ur5")
+    brace = case.braces[0]
     m = load_urdf_spec(case.mjcf_path()).compile()
     d = mujoco.MjData(m)
-    d.qpos[m.jnt_qposadr[m.joint("shoulder_lift_joint").id]] = 0.9
     mujoco.mj_kinematics(m, d)
-    elbow = d.xpos[m.body("forearm_link").id]
-    np.testing.assert_allclose(case.braces[0].target_m, elbow, rtol=0, atol=POSE_TOL)
-    assert case.braces[0].surface.point_m[2] == case.braces[0].target_m[2]
+    body = m.body(brace.body).id
+    point = d.xpos[body] + d.xmat[body].reshape(3, 3) @ np.asarray(brace.offset_m)
+    rounding_m = UR5_UPPER_ARM_M * abs(math.pi / 2 - URDF_HALF_PI)
+    np.testing.assert_allclose(brace.target_m, point, rtol=0, atol=rounding_m + POSE_TOL)
+    lift_axis_height_m = d.xanchor[m.joint("shoulder_lift_joint").id][2]
+    assert abs(brace.target_m[2] - lift_axis_height_m) <= POSE_TOL
+    assert brace.surface.point_m[2] == brace.target_m[2]
+
+
+def test_ur5_brace_is_determined_its_unmovable_direction_horizontal():
+    """Pan and lift turn the brace point about the shoulder S (where their axes meet), so the one
+    direction they cannot move it along is (p - S) / |p - S|, horizontal at lift 0: its normal
+    component is the posture's own residual height over |p - S| (a few 1e-10), within the check's
+    bound, and f_n is determined at mu 0.5."""
+    from bracemj.core.determinacy import brace_determinacy
+
+    case = load_case("ur5")
+    arm = build_model(case)
+    d = initial_data(case, arm)
+    (det,) = brace_determinacy(case, arm.model, d)
+    pan, lift = (arm.model.joint(j).id for j in ("shoulder_pan_joint", "shoulder_lift_joint"))
+    # S: the point of the pan axis at the lift anchor's height (the lift axis is horizontal and meets it).
+    shoulder = d.xanchor[pan] + (d.xanchor[lift][2] - d.xanchor[pan][2]) * d.xaxis[pan]
+    radial = d.site_xpos[arm.braces[0].site] - shoulder
+    radial /= np.linalg.norm(radial)
+    assert abs(abs(det.unmovable[0] @ radial) - 1.0) <= ROUND_OFF
+    assert abs(det.normal_component - abs(radial[2])) <= ROUND_OFF
+    assert det.determined and det.band_N == (case.braces[0].force_N, case.braces[0].force_N)
 
 
 @pytest.mark.parametrize("name", ["ur5", "panda"])
@@ -139,6 +174,27 @@ def test_gears_follow_the_case_files_rule(name):
     np.testing.assert_array_equal([case.motor(i).gear for i in range(m.nv)], expected)
 
 
+# --- the UR5's figures: issue 16's targets on the frictionless table ------------------------------
+
+#: Issue 16's targets on an arm with dry joint friction, frictionless table: Eq. 1's residual at
+#: most 1e-3 f_nd, the mean normal force within 2 % of f_nd.
+EQ1_RESIDUAL_SHARE = 1e-3
+MEAN_FORCE_SHARE = 0.02
+UR5_BRACE_SITE = "upper_arm_link@(0, 0, 0.425)"
+
+
+@pytest.mark.slow
+def test_ur5_frictionless_meets_the_issues_targets():
+    from bracemj.engine.simulate import simulate
+
+    case = load_case("ur5")
+    case = case.replace_brace(0, friction=0.0)
+    (b,) = simulate(case).summary.braces
+    assert b.eq1_residual_max_N <= EQ1_RESIDUAL_SHARE * b.force_N
+    assert abs(b.normal_force_mean_after_3s_N - b.force_N) <= MEAN_FORCE_SHARE * b.force_N
+    assert b.contact_lost_s == 0.0
+
+
 # --- validate on the UR5 and the Panda (validate --quick passes) -------------------------------
 
 
@@ -162,7 +218,7 @@ def test_ur5_sticking_bound_is_checked_at_the_stiff_contact(ur5_validation):
     from bracemj.validate import eq1
 
     _, checks = ur5_validation
-    site = "forearm_link@(0, 0, 0)"
+    site = UR5_BRACE_SITE
     default = checks[f"eq1.sticking.tangential.{site}.max_fraction"]
     assert default.tolerance is None and default.value > eq1.SOFT_FRACTION_TOL
     assert checks[f"eq1.sticking.tangential_stiff.{site}.max_fraction"].tolerance == eq1.SOFT_FRACTION_TOL
@@ -176,7 +232,7 @@ def test_ur5_sliding_bound_is_on_the_soft_cone_form(ur5_validation):
     from bracemj.validate import eq1
 
     case, checks = ur5_validation
-    site = "forearm_link@(0, 0, 0)"
+    site = UR5_BRACE_SITE
     assert checks[f"eq1.sliding.{site}.friction_slip_angle_max_rad"].value > 0.0
     assert checks["eq1.sliding.contact_point_jt.direction_N"].value > eq1.SOFT_FRACTION_TOL * case.braces[0].force_N
     assert checks[f"eq1.sliding.contact_point_jt.{site}.max_fraction"].tolerance is None

@@ -26,10 +26,21 @@ cannot move at all (:math:`\cos\varphi = 0`) leaves any :math:`f_n \ge 0`.
 The rank rule and the bound on s come from round-off, not a chosen cut-off. A backward-stable
 SVD returns the singular values of J + E with :math:`\lVert E\rVert \le c\,\epsilon\,\sigma_1`,
 c = max(3, n) (the convention of :func:`numpy.linalg.matrix_rank`): a singular value at most
-:math:`c\epsilon\sigma_1` is zero to working precision, and by Wedin's theorem the computed null
-space is turned by at most :math:`\sin\theta \le c\epsilon\sigma_1/\sigma_r` (:math:`\sigma_r` the
-smallest kept singular value), which bounds both the s and the :math:`\cos\varphi` of a
-determinate brace. Below that bound f_n is reported determined.
+:math:`c\epsilon\sigma_1` is zero to working precision. The posture itself puts the point
+where it is meant to be only to the initial posture's tolerance :math:`\delta`
+(:data:`~bracemj.core.ik.POSTURE_TOLERANCE_M`): the nearest exact posture is
+:math:`\lVert\Delta q\rVert \le \delta/\sigma_r` away (:math:`\sigma_r` the smallest kept
+singular value, the point's shortest lever [m/rad]), which turns every link by at most
+:math:`\lVert\Delta q\rVert_1 \le \sqrt n\,\delta/\sigma_r` and so changes J's columns (none
+longer than :math:`\sigma_1`) by at most :math:`\sqrt n\,\delta\,\sigma_1/\sigma_r`, to first
+order. By Wedin's theorem the computed null space is then turned by at most
+
+.. math::
+    s_0 = \frac{c\,\epsilon\,\sigma_1 + \sqrt n\,\delta\,\sigma_1 / \sigma_r}{\sigma_r},
+
+which bounds both the s and the :math:`\cos\varphi` of a determinate brace: below it f_n is
+reported determined (on the shipped UR5, s = 2.5e-10 against s_0 = 6.1e-9; the pusher's elbow
+0.66, the Panda's link 3 0.13).
 """
 
 from __future__ import annotations
@@ -41,6 +52,7 @@ import mujoco
 import numpy as np
 
 from bracemj.core.case import Case
+from bracemj.core.ik import POSTURE_TOLERANCE_M
 
 #: Machine epsilon of the float64 arithmetic the Jacobian and its SVD are computed in [-].
 _EPS = float(np.finfo(float).eps)
@@ -59,7 +71,8 @@ class Determinacy:
             (zeros when s = 0).
         normal_component: s = ||D^T n||, the sine of the angle phi between the normal and the
             directions the site can move in (the range of J) [-].
-        tolerance: The round-off bound c eps sigma_1 / sigma_r on s and on cos(phi) [-].
+        tolerance: s_0, the bound from round-off and the posture's tolerance on s and on
+            cos(phi) [-] (the module).
         friction: The surface's mu [-].
         force_N: The law's f_nd [N].
         determined: Whether the joint torques fix f_n: s within its bound, or a frictionless
@@ -80,7 +93,7 @@ class Determinacy:
 
 
 def normal_force_determinacy(*, site: str, jacobian: np.ndarray, normal: np.ndarray, friction: float,
-                             force_N: float) -> Determinacy:
+                             force_N: float, posture_tolerance_m: float = POSTURE_TOLERANCE_M) -> Determinacy:
     r"""The determinacy of a braced point's normal force (the module's formulas).
 
     Args:
@@ -89,6 +102,8 @@ def normal_force_determinacy(*, site: str, jacobian: np.ndarray, normal: np.ndar
         normal: The surface's unit normal at the point, (3,) [-].
         friction: The surface's friction coefficient mu, >= 0 [-].
         force_N: The law's f_nd [N].
+        posture_tolerance_m: delta, how far the posture may leave the point from where it is meant
+            to be [m] (0: an exact posture, round-off only).
 
     Returns:
         The unmovable directions, s, its round-off bound and the band of f_n.
@@ -96,9 +111,10 @@ def normal_force_determinacy(*, site: str, jacobian: np.ndarray, normal: np.ndar
     jac = np.asarray(jacobian, dtype=float)
     nrm = np.asarray(normal, dtype=float)
     u, sv, _ = np.linalg.svd(jac, full_matrices=True)
-    rank_tol = max(_POINT_ROWS, jac.shape[1]) * _EPS * (sv[0] if sv.size else 0.0)
+    rank_tol = max(_POINT_ROWS, jac.shape[1]) * _EPS * sv[0]
     rank = int(np.count_nonzero(sv > rank_tol))
-    tolerance = rank_tol / sv[rank - 1] if rank else 0.0
+    lever = sv[rank - 1] if rank else math.inf       # sigma_r [m/rad]; no kept value: no perturbation to bound
+    tolerance = (rank_tol + math.sqrt(jac.shape[1]) * posture_tolerance_m * sv[0] / lever) / lever
     unmovable = u[:, rank:].T
     along = unmovable.T @ (unmovable @ nrm)
     s = float(np.linalg.norm(along))

@@ -34,6 +34,9 @@ import numpy as np
 
 from bracemj.errors import CaseError, ModelError
 
+#: Largest distance [m] the initial posture leaves between a site and its target (the default
+#: ``tolerance_m``).
+POSTURE_TOLERANCE_M = 1e-9
 #: Residual [m] at which the mink phase hands over to Gauss-Newton.
 _HANDOVER_M = 1e-6
 #: Joint step [rad or m] below which an iteration counts as stalled.
@@ -83,7 +86,7 @@ def solve_posture(
     targets: Sequence[SiteTarget],
     q0: np.ndarray,
     joints: Sequence[str] | None = None,
-    tolerance_m: float = 1e-9,
+    tolerance_m: float = POSTURE_TOLERANCE_M,
     max_iterations: int = 500,
 ) -> np.ndarray:
     """qpos [rad] putting every target site at its target along its axes, starting from q0.
