@@ -212,32 +212,36 @@ def test_ur5_validate_quick_passes(ur5_validation):
     assert [n for n, c in checks.items() if c.passed is False] == []
 
 
-def test_ur5_sticking_bound_is_checked_at_the_stiff_contact(ur5_validation):
-    """The tangent rows' residual at MuJoCo's default contact is its softness A_2^-1 c'': reported
-    there, within the bound at the stiff contact, and falling as the contact stiffens."""
+def test_ur5_sticking_regime_has_rank_2_contact_rows_and_is_reported(ur5_validation):
+    """The brace is the upper arm's elbow housing: pan and lift alone move its contact point, so of
+    the contact's three rows (normal, two tangents) the arm moves two and A_2 = B_2 J_2^T has rank
+    2: the form with tangent rows does not apply. Under validate's normal-only law at mu 0.5 the
+    brace reaches the cone (the normal law's tangential task slides it), so the sticking regime's
+    checks are reported, not decided."""
     from bracemj.validate import eq1
 
     _, checks = ur5_validation
     site = UR5_BRACE_SITE
-    default = checks[f"eq1.sticking.tangential.{site}.max_fraction"]
-    assert default.tolerance is None and default.value > eq1.SOFT_FRACTION_TOL
-    assert checks[f"eq1.sticking.tangential_stiff.{site}.max_fraction"].tolerance == eq1.SOFT_FRACTION_TOL
-    assert checks["eq1.sticking.tangential_stiff.over_default_rms"].passed
-    assert checks["eq1.sticking.tangential.identity_N"].passed
+    assert checks["eq1.sticking.tangential.rank_min"].value == 2.0
+    assert f"eq1.sticking.tangential.{site}.max_fraction" not in checks
+    assert checks[f"eq1.sticking.{site}.cone_ratio_max"].value > eq1.STICK_RATIO_TOL
+    assert checks[f"eq1.sticking.{site}.cone_ratio_max"].tolerance is None
+    assert checks["eq1.sticking.normal_only.identity_N"].passed
 
 
-def test_ur5_sliding_bound_is_on_the_soft_cone_form(ur5_validation):
-    """The slip turns: MuJoCo's friction acts against u, not the slip; the form along u leaves the
-    softness only (its identity) and carries the bound; the Coulomb form is reported."""
+def test_ur5_sliding_bound_is_on_the_contact_point_form(ur5_validation):
+    """The slip barely turns (MuJoCo's friction within a few 1e-4 rad of minus the slip), so the
+    part of the contact-point residual from its direction is below the bound and the Coulomb form
+    at the contact point carries it, as the soft-cone form does."""
     from bracemj.validate import eq1
 
     case, checks = ur5_validation
     site = UR5_BRACE_SITE
-    assert checks[f"eq1.sliding.{site}.friction_slip_angle_max_rad"].value > 0.0
-    assert checks["eq1.sliding.contact_point_jt.direction_N"].value > eq1.SOFT_FRACTION_TOL * case.braces[0].force_N
-    assert checks[f"eq1.sliding.contact_point_jt.{site}.max_fraction"].tolerance is None
-    assert checks[f"eq1.sliding.soft_cone_jt.{site}.max_fraction"].tolerance == eq1.SOFT_FRACTION_TOL
-    assert checks["eq1.sliding.soft_cone_jt.identity_N"].passed
+    assert checks["eq1.sliding.contact_point_jt.direction_N"].value <= eq1.SOFT_FRACTION_TOL * case.braces[0].force_N
+    for form in ("contact_point_jt", "soft_cone_jt"):
+        check = checks[f"eq1.sliding.{form}.{site}.max_fraction"]
+        assert check.tolerance == eq1.SOFT_FRACTION_TOL and check.passed
+        assert checks[f"eq1.sliding.{form}.identity_N"].passed
 
 
 def test_ur5_has_no_step_part_and_its_timestep_checks_are_reported(ur5_validation):
