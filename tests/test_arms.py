@@ -124,7 +124,7 @@ def test_ur5_table_passes_through_the_upper_arms_end_at_lift_0():
 def test_ur5_brace_is_determined_its_unmovable_direction_horizontal():
     """Pan and lift turn the brace point about the shoulder S (where their axes meet), so the one
     direction they cannot move it along is (p - S) / |p - S|, horizontal at lift 0: its normal
-    component is the posture's own residual height over |p - S| (a few 1e-10), within the check's
+    component is the posture's own residual height over |p - S| (at most the IK's 1e-9 m over it), within the check's
     bound, and f_n is determined at mu 0.5."""
     from bracemj.core.determinacy import brace_determinacy
 

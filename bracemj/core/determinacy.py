@@ -39,8 +39,8 @@ order. By Wedin's theorem the computed null space is then turned by at most
     s_0 = \frac{c\,\epsilon\,\sigma_1 + \sqrt n\,\delta\,\sigma_1 / \sigma_r}{\sigma_r},
 
 which bounds both the s and the :math:`\cos\varphi` of a determinate brace: below it f_n is
-reported determined (on the shipped UR5, s = 2.5e-10 against s_0 = 6.1e-9; the pusher's elbow
-0.66, the Panda's link 3 0.13).
+reported determined (on the shipped UR5, s = 5.8e-17 against s_0 = 6.1e-9, and 2.5e-10 at a
+posture the IK left 1.1e-10 m from its target; the pusher's elbow 0.66, the Panda's link 3 0.13).
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def normal_force_determinacy(*, site: str, jacobian: np.ndarray, normal: np.ndar
             to be [m] (0: an exact posture, round-off only).
 
     Returns:
-        The unmovable directions, s, its round-off bound and the band of f_n.
+        The unmovable directions, s, its bound s_0, whether f_n is determined and its band.
     """
     jac = np.asarray(jacobian, dtype=float)
     nrm = np.asarray(normal, dtype=float)
@@ -131,8 +131,8 @@ def _band(*, sin_phi: float, cos_phi: float, tolerance: float, friction: float, 
     """(low, high) of an indeterminate f_n [N] (the module's band)."""
     if cos_phi <= tolerance:
         return (0.0, math.inf)
-    lever = friction * sin_phi / cos_phi
-    return (force_N / (1.0 + lever), force_N / (1.0 - lever) if lever < 1.0 else math.inf)
+    mu_tan = friction * sin_phi / cos_phi
+    return (force_N / (1.0 + mu_tan), force_N / (1.0 - mu_tan) if mu_tan < 1.0 else math.inf)
 
 
 def brace_determinacy(case: Case, model: mujoco.MjModel, data: mujoco.MjData) -> list[Determinacy]:
