@@ -183,7 +183,6 @@ MEAN_FORCE_SHARE = 0.02
 UR5_BRACE_SITE = "upper_arm_link@(0, 0, 0.425)"
 
 
-@pytest.mark.slow
 def test_ur5_frictionless_meets_the_issues_targets():
     from bracemj.engine.simulate import simulate
 
@@ -192,6 +191,20 @@ def test_ur5_frictionless_meets_the_issues_targets():
     (b,) = simulate(case).summary.braces
     assert b.eq1_residual_max_N <= EQ1_RESIDUAL_SHARE * b.force_N
     assert abs(b.normal_force_mean_after_3s_N - b.force_N) <= MEAN_FORCE_SHARE * b.force_N
+    assert b.contact_lost_s == 0.0
+
+
+def test_ur5_on_its_table_holds_eq1_to_the_contacts_softness():
+    """mu 0.5, as shipped: the brace is determinate, so Eq. 1 with the contact's rows predicts f_n
+    to the soft contact's bound for a sticking brace (validate's SOFT_FRACTION_TOL of f_nd; the
+    lift-0.9 pose, indeterminate, was 0.77 f_nd off), and the brace never lifts off."""
+    from bracemj.engine.simulate import simulate
+    from bracemj.validate.eq1 import SOFT_FRACTION_TOL
+
+    s = simulate(load_case("ur5")).summary
+    (b,) = s.braces
+    assert b.normal_force_determined is True
+    assert b.eq1_residual_max_N <= SOFT_FRACTION_TOL * b.force_N
     assert b.contact_lost_s == 0.0
 
 
