@@ -55,14 +55,23 @@ def test_two_link_arm_cannot_move_its_point_radially(theta, psi):
     np.testing.assert_allclose(d.band_N, [FORCE_N / (1 + lever), FORCE_N / (1 - lever)], rtol=BAND_RTOL, atol=0)
 
 
-def test_old_ur5_pose_band_is_the_one_its_run_measured_inside():
-    """The UR5's elbow before the re-pose: 0.333 m below the shoulder, 0.264 m out (theta = 51.6 deg,
-    f_nd 150 N, mu 0.5): [92.1, 404] N; its 30 s run measured f_n from 92.6 to 265.1 N after 3 s."""
-    theta = math.atan2(0.24375494 + 0.089159, math.hypot(0.26418424, 0.01615))
-    jac, _ = two_link_jacobian(theta=theta, psi=0.0)
-    d = normal_force_determinacy(site="p", jacobian=jac, normal=NORMAL, friction=0.5, force_N=150.0)
+#: The UR5's elbow before its re-pose (lift 0.9 rad, URDF kinematics): relative to the shoulder S,
+#: 0.264 m out along x, 0.016 m along y, 0.333 m below [m]; its f_nd [N]; and the range of f_n
+#: its 30 s run measured after 3 s (mu 0.5, contact law; docs/cases.md) [N].
+OLD_UR5_ELBOW_M = (0.26418424, 0.01615, -(0.24375494 + 0.089159))
+OLD_UR5_FORCE_N = 150.0
+OLD_UR5_MEASURED_N = (92.6, 265.1)
+
+
+def test_old_ur5_pose_band_holds_what_its_run_measured():
+    """The band at the old pose (theta = 51.6 deg below the horizontal): [92.1, 404] N, which the
+    measured 92.6-265.1 N lies in (the run's minimum near the band's low end: friction on the cone)."""
+    x, y, z = OLD_UR5_ELBOW_M
+    theta = math.atan2(-z, math.hypot(x, y))
+    jac, _ = two_link_jacobian(theta=theta, psi=math.atan2(y, x), length_m=math.dist((0, 0, 0), OLD_UR5_ELBOW_M))
+    d = normal_force_determinacy(site="p", jacobian=jac, normal=NORMAL, friction=0.5, force_N=OLD_UR5_FORCE_N)
     low, high = d.band_N
-    assert low <= 92.6 and 265.1 <= high
+    assert low <= OLD_UR5_MEASURED_N[0] and OLD_UR5_MEASURED_N[1] <= high
 
 
 @pytest.mark.parametrize("psi", [0.0, 0.7])
