@@ -7,6 +7,7 @@ MuJoCo's own kinematics of the unedited URDF, and the initial posture against it
 from __future__ import annotations
 
 import importlib.metadata
+import math
 
 import mujoco
 import numpy as np
@@ -34,6 +35,8 @@ UR5_ARMATURE_KGM2 = 0.1
 POSE_TOL = 1e-12
 #: The IK's Gauss-Newton finish converges to its 1e-9 m tolerance.
 POSTURE_TOL_M = 1e-9
+#: Unit vectors from an SVD and from differences of metre-scale positions: a few eps (2.2e-16).
+ROUND_OFF = 1e-14
 
 
 @pytest.mark.parametrize(("name", "dofs"), [("ur5", 6), ("panda", 7)])
@@ -94,17 +97,49 @@ GEAR_RULE_POINTS = 9
 FORCE_ROUNDING_N = 10.0
 
 
-def test_ur5_table_is_where_lift_0_9_puts_the_elbow():
-    """MuJoCo's kinematics of the URDF (no bracemj edit but the mesh paths): the elbow joint's
-    centre at pan 0, lift 0.9 rad is the brace target, and the table's plane passes through it."""
+#: The URDF's pi/2 (rpy="0.0 1.57079632679 0.0" of the shoulder-lift joint) is 4.9e-12 rad short
+#: of pi/2, so at lift 0 the upper arm's end is 0.425 m x that below the lift axis's height.
+URDF_HALF_PI = 1.57079632679
+UR5_UPPER_ARM_M = 0.425
+
+
+def test_ur5_table_passes_through_the_upper_arms_end_at_lift_0():
+    """MuJoCo's kinematics of the URDF (no bracemj edit but the mesh paths): at pan 0, lift 0 the
+    brace point (upper_arm_link's end, on its axis) is the target, at the shoulder-lift axis's
+    height, and the table's plane passes through it."""
     case = load_case("ur5")
+    brace = case.braces[0]
     m = load_urdf_spec(case.mjcf_path()).compile()
     d = mujoco.MjData(m)
-    d.qpos[m.jnt_qposadr[m.joint("shoulder_lift_joint").id]] = 0.9
     mujoco.mj_kinematics(m, d)
-    elbow = d.xpos[m.body("forearm_link").id]
-    np.testing.assert_allclose(case.braces[0].target_m, elbow, rtol=0, atol=POSE_TOL)
-    assert case.braces[0].surface.point_m[2] == case.braces[0].target_m[2]
+    body = m.body(brace.body).id
+    point = d.xpos[body] + d.xmat[body].reshape(3, 3) @ np.asarray(brace.offset_m)
+    rounding_m = UR5_UPPER_ARM_M * abs(math.pi / 2 - URDF_HALF_PI)
+    np.testing.assert_allclose(brace.target_m, point, rtol=0, atol=rounding_m + POSE_TOL)
+    lift_axis_height_m = d.xanchor[m.joint("shoulder_lift_joint").id][2]
+    assert abs(brace.target_m[2] - lift_axis_height_m) <= POSE_TOL
+    assert brace.surface.point_m[2] == brace.target_m[2]
+
+
+def test_ur5_brace_is_determined_its_unmovable_direction_horizontal():
+    """Pan and lift turn the brace point about the shoulder S (where their axes meet), so the one
+    direction they cannot move it along is (p - S) / |p - S|, horizontal at lift 0: its normal
+    component is the posture's own residual height over |p - S| (at most the IK's 1e-9 m over it), within the check's
+    bound, and f_n is determined at mu 0.5."""
+    from bracemj.core.determinacy import brace_determinacy
+
+    case = load_case("ur5")
+    arm = build_model(case)
+    d = initial_data(case, arm)
+    (det,) = brace_determinacy(case, arm.model, d)
+    pan, lift = (arm.model.joint(j).id for j in ("shoulder_pan_joint", "shoulder_lift_joint"))
+    # S: the point of the pan axis at the lift anchor's height (the lift axis is horizontal and meets it).
+    shoulder = d.xanchor[pan] + (d.xanchor[lift][2] - d.xanchor[pan][2]) * d.xaxis[pan]
+    radial = d.site_xpos[arm.braces[0].site] - shoulder
+    radial /= np.linalg.norm(radial)
+    assert abs(abs(det.unmovable[0] @ radial) - 1.0) <= ROUND_OFF
+    assert abs(det.normal_component - abs(radial[2])) <= ROUND_OFF
+    assert det.determined and det.band_N == (case.braces[0].force_N, case.braces[0].force_N)
 
 
 @pytest.mark.parametrize("name", ["ur5", "panda"])
@@ -139,6 +174,40 @@ def test_gears_follow_the_case_files_rule(name):
     np.testing.assert_array_equal([case.motor(i).gear for i in range(m.nv)], expected)
 
 
+# --- the UR5's figures: issue 16's targets on the frictionless table ------------------------------
+
+#: Issue 16's targets on an arm with dry joint friction, frictionless table: Eq. 1's residual at
+#: most 1e-3 f_nd, the mean normal force within 2 % of f_nd.
+EQ1_RESIDUAL_SHARE = 1e-3
+MEAN_FORCE_SHARE = 0.02
+UR5_BRACE_SITE = "upper_arm_link@(0, 0, 0.425)"
+
+
+def test_ur5_frictionless_meets_the_issues_targets():
+    from bracemj.engine.simulate import simulate
+
+    case = load_case("ur5")
+    case = case.replace_brace(0, friction=0.0)
+    (b,) = simulate(case).summary.braces
+    assert b.eq1_residual_max_N <= EQ1_RESIDUAL_SHARE * b.force_N
+    assert abs(b.normal_force_mean_after_3s_N - b.force_N) <= MEAN_FORCE_SHARE * b.force_N
+    assert b.contact_lost_s == 0.0
+
+
+def test_ur5_on_its_table_holds_eq1_to_the_contacts_softness():
+    """mu 0.5, as shipped: the brace is determinate, so Eq. 1 with the contact's rows predicts f_n
+    to the soft contact's bound for a sticking brace (validate's SOFT_FRACTION_TOL of f_nd; the
+    lift-0.9 pose, indeterminate, was 0.77 f_nd off), and the brace never lifts off."""
+    from bracemj.engine.simulate import simulate
+    from bracemj.validate.eq1 import SOFT_FRACTION_TOL
+
+    s = simulate(load_case("ur5")).summary
+    (b,) = s.braces
+    assert b.normal_force_determined is True
+    assert b.eq1_residual_max_N <= SOFT_FRACTION_TOL * b.force_N
+    assert b.contact_lost_s == 0.0
+
+
 # --- validate on the UR5 and the Panda (validate --quick passes) -------------------------------
 
 
@@ -156,32 +225,36 @@ def test_ur5_validate_quick_passes(ur5_validation):
     assert [n for n, c in checks.items() if c.passed is False] == []
 
 
-def test_ur5_sticking_bound_is_checked_at_the_stiff_contact(ur5_validation):
-    """The tangent rows' residual at MuJoCo's default contact is its softness A_2^-1 c'': reported
-    there, within the bound at the stiff contact, and falling as the contact stiffens."""
+def test_ur5_sticking_regime_has_rank_2_contact_rows_and_is_reported(ur5_validation):
+    """The brace is the upper arm's elbow housing: pan and lift alone move its contact point, so of
+    the contact's three rows (normal, two tangents) the arm moves two and A_2 = B_2 J_2^T has rank
+    2: the form with tangent rows does not apply. Under validate's normal-only law at mu 0.5 the
+    brace reaches the cone (the normal law's tangential task slides it), so the sticking regime's
+    checks are reported, not decided."""
     from bracemj.validate import eq1
 
     _, checks = ur5_validation
-    site = "forearm_link@(0, 0, 0)"
-    default = checks[f"eq1.sticking.tangential.{site}.max_fraction"]
-    assert default.tolerance is None and default.value > eq1.SOFT_FRACTION_TOL
-    assert checks[f"eq1.sticking.tangential_stiff.{site}.max_fraction"].tolerance == eq1.SOFT_FRACTION_TOL
-    assert checks["eq1.sticking.tangential_stiff.over_default_rms"].passed
-    assert checks["eq1.sticking.tangential.identity_N"].passed
+    site = UR5_BRACE_SITE
+    assert checks["eq1.sticking.tangential.rank_min"].value == 2.0
+    assert f"eq1.sticking.tangential.{site}.max_fraction" not in checks
+    assert checks[f"eq1.sticking.{site}.cone_ratio_max"].value > eq1.STICK_RATIO_TOL
+    assert checks[f"eq1.sticking.{site}.cone_ratio_max"].tolerance is None
+    assert checks["eq1.sticking.normal_only.identity_N"].passed
 
 
-def test_ur5_sliding_bound_is_on_the_soft_cone_form(ur5_validation):
-    """The slip turns: MuJoCo's friction acts against u, not the slip; the form along u leaves the
-    softness only (its identity) and carries the bound; the Coulomb form is reported."""
+def test_ur5_sliding_bound_is_on_the_contact_point_form(ur5_validation):
+    """The slip barely turns (MuJoCo's friction within a few 1e-4 rad of minus the slip), so the
+    part of the contact-point residual from its direction is below the bound and the Coulomb form
+    at the contact point carries it, as the soft-cone form does."""
     from bracemj.validate import eq1
 
     case, checks = ur5_validation
-    site = "forearm_link@(0, 0, 0)"
-    assert checks[f"eq1.sliding.{site}.friction_slip_angle_max_rad"].value > 0.0
-    assert checks["eq1.sliding.contact_point_jt.direction_N"].value > eq1.SOFT_FRACTION_TOL * case.braces[0].force_N
-    assert checks[f"eq1.sliding.contact_point_jt.{site}.max_fraction"].tolerance is None
-    assert checks[f"eq1.sliding.soft_cone_jt.{site}.max_fraction"].tolerance == eq1.SOFT_FRACTION_TOL
-    assert checks["eq1.sliding.soft_cone_jt.identity_N"].passed
+    site = UR5_BRACE_SITE
+    assert checks["eq1.sliding.contact_point_jt.direction_N"].value <= eq1.SOFT_FRACTION_TOL * case.braces[0].force_N
+    for form in ("contact_point_jt", "soft_cone_jt"):
+        check = checks[f"eq1.sliding.{form}.{site}.max_fraction"]
+        assert check.tolerance == eq1.SOFT_FRACTION_TOL and check.passed
+        assert checks[f"eq1.sliding.{form}.identity_N"].passed
 
 
 def test_ur5_has_no_step_part_and_its_timestep_checks_are_reported(ur5_validation):
