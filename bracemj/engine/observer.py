@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from bracemj.core import compat
-from bracemj.law.params import LawParams
+from bracemj.law.params import RANK_RTOL, LawParams
 
 #: Corner of the observer's low-pass f_o [Hz]: a decade below the 1 kHz rate's Nyquist frequency
 #: and above the correction's bandwidth K_i / (2 pi) (0.8 Hz).
@@ -43,8 +43,6 @@ OBSERVER_HZ = 5.0
 INTEGRAL_PER_S = 5.0
 #: The corrected command stays within [0, this * f_nd] (anti-windup) [-].
 MAX_COMMAND_SHARE = 2.0
-#: Relative cut-off of the brace Jacobian's singular values in its pseudo-inverse [-].
-PINV_RCOND = 1e-8
 
 
 class ForceObserver:
@@ -91,7 +89,7 @@ class ForceObserver:
             raw = mass @ ((qvel - qvel0) / self._t) + bias - tau
             self.residual_Nm += self._alpha * (raw - self.residual_Nm)
             for i, (jac, n) in enumerate(zip(jacs, self._normals, strict=True)):
-                f = np.linalg.lstsq(jac.T, self.residual_Nm, rcond=PINV_RCOND)[0]
+                f = np.linalg.lstsq(jac.T, self.residual_Nm, rcond=RANK_RTOL)[0]
                 self.force_hat_N[i] = n @ f
             self._integral += self._t * (self.force_nd_N - self.force_hat_N)
             command = self.force_nd_N + INTEGRAL_PER_S * self._integral

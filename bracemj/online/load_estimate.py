@@ -31,12 +31,11 @@ import mujoco
 import numpy as np
 
 from bracemj.core.model import Arm
+from bracemj.law.params import RANK_RTOL
 from bracemj.online.load_schedule import HAND_LOAD_BODY, set_hand_load
 
 #: The load counts as unobservable when sum phi^T P phi falls below this share of sum phi^T phi.
 OBSERVABLE_RTOL = 1e-6
-#: Relative cut-off of the singular values of C in its pseudo-inverse.
-PINV_RCOND = 1e-10
 #: With encoders (a robot that is not its model), the acceleration of a sample is the filtered
 #: velocity's difference over this span [s], not over one control period: one encoder count
 #: per 1 ms period is ~1e2 rad/s^2 of acceleration noise (docs/robot.md), over 50 ms it is 50 times
@@ -101,7 +100,7 @@ class LoadEstimator:
             cols += [self._jb.T.copy(), self._jr.T.copy()]
         if cols:
             c = np.hstack(cols)
-            c_pinv = np.linalg.pinv(c, rcond=PINV_RCOND)
+            c_pinv = np.linalg.pinv(c, rcond=RANK_RTOL)
             p_phi = phi - c @ (c_pinv @ phi)
         else:
             p_phi = phi
