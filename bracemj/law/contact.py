@@ -32,7 +32,8 @@ law's torque then carries the sensors' noise above the tasks' frequencies, which
 passes straight into the motors (paper-real with ``robust = true``: max |f_n - f_nd| 2.4 N at
 T_c = 10 ms, 1.0 N at 52 ms), while the winding's own L/R filtered it under v = K_v tau. On an
 exact state there is no such noise, and the fast loop keeps a transient's torque (the UR5's
-start-up: contact lost 0.17 s and f_n up to 860 N at T_c = 80 ms, none at 5 ms).
+start-up in its earlier pose: contact lost 0.17 s and f_n up to 860 N at T_c = 80 ms, none at
+5 ms).
 """
 
 from __future__ import annotations
