@@ -21,13 +21,26 @@ _NOT_HERE = ("duration", "robust", "free")
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """The help of ``--duration`` with its default, read from :mod:`bracemj.engine.identify` only
+    when the help is shown: importing that module (SciPy's signal filters) while the parser is
+    built would cost about 1 s of every ``bracemj`` command."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = super()._get_help_string(action) or ""
+        if action.dest != "identify_s":
+            return text
+        from bracemj.engine.identify import DEFAULT_DURATION_S
+
+        return f"{text} (default {DEFAULT_DURATION_S:g})"
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``bracemj identify``."""
     from bracemj.cli.main import _CASE_OPTIONS
-    from bracemj.engine.identify import DEFAULT_DURATION_S
 
     p = subparsers.add_parser(
-        "identify", allow_abbrev=False,
+        "identify", allow_abbrev=False, formatter_class=_HelpFormatter,
         help="identify the controller's model from the robot's sensors on the free arm; write a case with it",
         description="Run an excitation motion on the case's free arm (braces off, surfaces not touched), reading "
                     "only its sensors ([sensors]: encoders, filtered velocities, measured currents), fit the motors' "
@@ -36,16 +49,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                     "DIR/identification.json (parameters, standard errors, residuals). See docs/robustness.md.")
     add_case_arguments(p, only=[d for d in _CASE_OPTIONS if d not in _NOT_HERE])
     p.add_argument("--out", required=True, metavar="DIR", help="folder of case.toml and identification.json")
-    p.add_argument("--duration", dest="identify_s", type=float, default=DEFAULT_DURATION_S, metavar="S",
-                   help=f"simulated time of the excitation [s] (default {DEFAULT_DURATION_S:g})")
+    p.add_argument("--duration", dest="identify_s", type=float, default=None, metavar="S",
+                   help="simulated time of the excitation [s]")
     p.add_argument("--json", action="store_true", help="print identification.json to stdout instead of the summary")
     p.set_defaults(run=run_identify)
 
 
 def run_identify(args: argparse.Namespace) -> int:
     """``bracemj identify``: check the input, identify, write the two files."""
-    from bracemj.engine.identify import EDGE_S, RAMP_S, identify
+    from bracemj.engine.identify import DEFAULT_DURATION_S, EDGE_S, RAMP_S, identify
 
+    if args.identify_s is None:
+        args.identify_s = DEFAULT_DURATION_S
     shortest = RAMP_S + 2 * EDGE_S
     if not (math.isfinite(args.identify_s) and args.identify_s > shortest):
         raise_bad_input(f"--duration must be > {shortest:g} s (the fade-in and the filter's edges), "
