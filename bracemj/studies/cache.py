@@ -10,6 +10,7 @@ another case, model or version) is "rejected" and the run is recomputed.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -22,6 +23,8 @@ from bracemj.core.case import Case
 
 #: Format tag of an entry; a change of layout changes it, and old entries are then rejected.
 ENTRY_FORMAT = "bracemj-result-3"
+#: Identities kept (a sweep asks for each run's twice: its key, then its entry).
+_IDENTITY_CACHE_SIZE = 4096
 
 
 def _canonical(value: Any) -> str:
@@ -34,12 +37,18 @@ def _sha256(text: str) -> str:
 
 def identity(case: Case, *, model_sha256: str) -> dict[str, Any]:
     """What a cached result depends on: the case, the model XML hash and the bracemj version."""
-    return {"case": case.to_dict(), "model_sha256": model_sha256, "bracemj": __version__}
+    return json.loads(_identity_text(case, model_sha256))
+
+
+@functools.lru_cache(maxsize=_IDENTITY_CACHE_SIZE)
+def _identity_text(case: Case, model_sha256: str) -> str:
+    """The canonical JSON of :func:`identity` (``Case.to_dict`` costs about 0.3 ms a case)."""
+    return _canonical({"case": case.to_dict(), "model_sha256": model_sha256, "bracemj": __version__})
 
 
 def result_key(case: Case, *, model_sha256: str) -> str:
     """The cache key of a run: SHA-256 (hex) of its canonical :func:`identity`."""
-    return _sha256(_canonical(identity(case, model_sha256=model_sha256)))
+    return _sha256(_identity_text(case, model_sha256))
 
 
 class ResultCache:
@@ -86,9 +95,9 @@ class ResultCache:
         Raises:
             ValueError: ``key`` is not the key of ``case`` and ``model_sha256``.
         """
-        ident = identity(case, model_sha256=model_sha256)
-        if _sha256(_canonical(ident)) != key:
+        if result_key(case, model_sha256=model_sha256) != key:
             raise ValueError(f"cache key {key} does not belong to this case and model")
+        ident = identity(case, model_sha256=model_sha256)
         entry = {
             "format": ENTRY_FORMAT,
             "key": key,
@@ -98,5 +107,6 @@ class ResultCache:
         }
         self.root.mkdir(parents=True, exist_ok=True)
         path = self.path(key)
-        atomic_write_text(path, json.dumps(entry, indent=1, allow_nan=True) + "\n")
+        # (no indent: json's C encoder; with one, its pure-Python encoder takes 0.5 ms an entry)
+        atomic_write_text(path, json.dumps(entry, allow_nan=True) + "\n")
         return path
