@@ -243,8 +243,29 @@ class BatchEngine:
             gathered = gathered_buffers(n=len(g.sims), nq=nq, nv=self.nv, na=g.fields["act"].shape[1], sites=ns)
             law_out = law_outputs(n=len(g.sims), nv=self.nv, p=self.p)
             args = (layout, batch_arrays(g.fields), ctl.params, gathered, law_out)
-            out.append((g, block.bind_control(*args), args, gathered, law_out))
+            out.append((g, block.bind_control(*args), args))
         return out
+
+    def _block_plan(self, rec: dict[str, np.ndarray], sites: np.ndarray) -> list[tuple[list, list]] | None:
+        """Per step i of a block: each group's law call (:meth:`_fused_args`) with the law's
+        outputs the block's rows i (q̇, the sites' positions, the voltages, the hand's error and
+        rank(B) written there by the law, not copied after it), and the (row i, bound field) pairs
+        that take ``act`` (row i + 1) and ``sensordata`` after the step; None where the step is not
+        one compiled call per group (then every copy goes through :meth:`_field`)."""
+        if self._fused is None:
+            return None
+        plan = []
+        for i in range(rec["volt"].shape[0]):
+            laws = []
+            for g, step_law, (layout, arrays, params, gathered, law_out) in self._fused:
+                j = g.index
+                rows = (gathered._replace(qvel=rec["qvel"][i, j], site_pos=sites[i, j]),
+                        law_out._replace(volt=rec["volt"][i, j], err=rec["err"][i, j], rank=rec["rank"][i, j]))
+                laws.append((step_law, (layout, arrays, params, *rows)))
+            copies = [pair for g in self._groups for pair in ((rec["cur"][i + 1, g.index], g.fields["act"]),
+                                                              (rec["sens"][i, g.index], g.fields["sensordata"]))]
+            plan.append((laws, copies))
+        return plan
 
     @staticmethod
     def _bound(g: _Group, name: str) -> np.ndarray:
@@ -292,7 +313,11 @@ class BatchEngine:
                "err": z((block, n)), "found": z((block, n, p)), "normal": z((block, n, p)),
                "drift": z((block, n, p)), "rank": z((block, n), dtype=int),
                # per step, turned into found, normal and drift once per block:
-               "sens": z((block, n, self._groups[0].fields["sensordata"].shape[1])), "brace": z((block, n, p, 3))}
+               "sens": z((block, n, self._groups[0].fields["sensordata"].shape[1]))}
+        # the hand's and every brace's positions, as the law gathers them; the active braces' after the hand's
+        sites = z((block, n, len(self._groups[0].sites), 3))
+        rec["brace"] = sites[:, :, 1:1 + p]
+        plan = self._block_plan(rec, sites)
         warn0 = [compat.batch_warning_counts(g.batch.warning) for g in self._groups]
         self._field("act", out=rec["cur"][0])
         # Simulation time, accumulated as MuJoCo accumulates data.time (every run steps with the
@@ -303,7 +328,7 @@ class BatchEngine:
             while k0 < steps and acc.count < n:
                 kb = min(block, steps - k0)
                 for i in range(kb):
-                    self._step(rec, i, acc, time_s=t)
+                    self._step(rec, i, acc, time_s=t, plan=None if plan is None else plan[i])
                     t += h
                     if (k0 + i) % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
                         self._check(warn0, acc, (k0 + i + 1) * h)
@@ -345,19 +370,15 @@ class BatchEngine:
             self._controller = make_controller([self.cases[i] for i in self._live],
                                                [self.arms[i] for i in self._live])
 
-    def _step(self, rec: dict[str, np.ndarray], i: int, acc: RunningSummary, *, time_s: float) -> None:
-        """Control, step and record step ``i`` of the block for every live run."""
+    def _step(self, rec: dict[str, np.ndarray], i: int, acc: RunningSummary, *, time_s: float,
+              plan: tuple[list, list] | None) -> None:
+        """Control, step and record step ``i`` of the block for every live run (``plan``: the
+        block's step i of :meth:`_block_plan`)."""
         volt = rec["volt"][i]
-        if self._fused is not None and self._live is None:   # one compiled call per Batch
+        if plan is not None and self._live is None:   # one compiled call per Batch, its outputs in the rows
             lost = 0
-            for g, step_law, args, gathered, law_out in self._fused:
-                j = g.index
+            for step_law, args in plan[0]:
                 lost += step_law(time_s, *args)[0]
-                rec["qvel"][i, j] = gathered.qvel
-                volt[j] = law_out.volt
-                rec["err"][i, j] = law_out.err
-                rec["rank"][i, j] = law_out.rank
-                rec["brace"][i, j] = gathered.site_pos[:, 1:]
             if lost:
                 self._rank_lost(np.flatnonzero(rec["rank"][i] < self.p), volt, acc, time_s=time_s)
                 for g in self._groups:
@@ -372,8 +393,12 @@ class BatchEngine:
             except mjbatch.SimulationError as exc:
                 acc.diverge(g.sims[exc.ids], time_s=time_s, cause=str(exc))   # ids: the batch's own
         self._set_live(acc)
-        self._field("act", out=rec["cur"][i + 1])
-        self._field("sensordata", out=rec["sens"][i])
+        if plan is None:
+            self._field("act", out=rec["cur"][i + 1])
+            self._field("sensordata", out=rec["sens"][i])
+        else:
+            for row, field in plan[1]:
+                np.copyto(row, field)
 
     def _control(self, rec: dict[str, np.ndarray], i: int, volt: np.ndarray, acc: RunningSummary, *,
                  time_s: float) -> bool:
