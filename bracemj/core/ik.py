@@ -26,6 +26,7 @@ solution. No randomness: the branch (elbow-up etc.) is the one reached from ``q0
 from __future__ import annotations
 
 import dataclasses
+import threading
 from collections.abc import Sequence
 
 import mink
@@ -38,6 +39,9 @@ from bracemj.errors import CaseError, ModelError
 _HANDOVER_M = 1e-6
 #: Joint step [rad or m] below which an iteration counts as stalled.
 _STALL = 1e-14
+#: Models whose work data a thread keeps (:func:`_work`).
+_WORK_MODELS = 4
+_WORK = threading.local()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,7 +141,7 @@ def solve_posture(
     if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
         raise CaseError(f"q0 must be {model.nq} finite numbers (the model's nq), got shape {np.shape(q0)}")
     q[qadr] = np.clip(q[qadr], lo, hi)
-    data = mujoco.MjData(model)
+    data, configuration = _work(model)
     jacp = np.zeros((3, model.nv))
 
     def residual(qpos: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -156,7 +160,8 @@ def solve_posture(
 
     if all(t.axes is None for t in targets) and len(jnt):
         # Take only the movable coordinates: the QP holds frozen dofs only to round-off.
-        q[qadr] = np.clip(_mink_phase(model, q, targets, goals, dofs, limited.any(), max_iterations)[qadr], lo, hi)
+        q[qadr] = np.clip(_mink_phase(configuration, q, targets, goals, dofs, limited.any(), max_iterations)[qadr],
+                          lo, hi)
     r, parts = residual(q)
     for _ in range(max_iterations if len(jnt) else 0):
         if max(np.linalg.norm(p) for p in parts) <= tolerance_m:
@@ -210,10 +215,28 @@ def _pinned_step(J: np.ndarray, r: np.ndarray, q: np.ndarray, lo: np.ndarray, hi
     return step
 
 
-def _mink_phase(model: mujoco.MjModel, q: np.ndarray, targets: Sequence[SiteTarget], goals: list[np.ndarray],
-                dofs: np.ndarray, has_limits: bool, max_iterations: int) -> np.ndarray:
-    """mink differential IK with full steps (dt = 1) until every site is within ``_HANDOVER_M``."""
-    configuration = mink.Configuration(model, q)
+def _work(model: mujoco.MjModel) -> tuple[mujoco.MjData, mink.Configuration]:
+    """An MjData and a mink Configuration of ``model`` for this thread, reset to a new MjData's
+    defaults: kept for the thread's last :data:`_WORK_MODELS` models (a sweep solves one model's
+    postures many times; allocating the two costs about 3 ms for a 7-dof arm, more than its solve)."""
+    kept = _WORK.__dict__.setdefault("models", {})
+    work = kept.pop(id(model), None)
+    if work is None or work[0] is not model:
+        work = (model, mujoco.MjData(model), mink.Configuration(model))
+    kept[id(model)] = work   # (the model held: its id is not reused while kept)
+    while len(kept) > _WORK_MODELS:
+        del kept[next(iter(kept))]
+    mujoco.mj_resetData(model, work[1])
+    mujoco.mj_resetData(model, work[2].data)
+    return work[1], work[2]
+
+
+def _mink_phase(configuration: mink.Configuration, q: np.ndarray, targets: Sequence[SiteTarget],
+                goals: list[np.ndarray], dofs: np.ndarray, has_limits: bool, max_iterations: int) -> np.ndarray:
+    """mink differential IK with full steps (dt = 1) until every site is within ``_HANDOVER_M``, on
+    ``configuration`` (reset: :func:`_work`) from q."""
+    model = configuration.model
+    configuration.update(q)
     tasks = [mink.FrameTask(t.site, "site", position_cost=1.0, orientation_cost=0.0, lm_damping=1.0) for t in targets]
     frozen = sorted(set(range(model.nv)) - {int(d) for d in dofs})
     constraints = [mink.DofFreezingTask(model, dof_indices=frozen)] if frozen else None
