@@ -179,17 +179,20 @@ def measure(name: str, cases: list[Case], nthread: int) -> float:
     return ratio
 
 
-def bare_seconds(cases: list[Case], models: ModelCache, nthread: int) -> float:
-    """Wall time of bare stepping of every case to its end [s] (the models and postures built first)."""
+def bare_seconds(cases: list[Case], models: ModelCache, nthread: int) -> tuple[float, float]:
+    """Wall and CPU time (this process's, every thread) of bare stepping of every case to its end [s]
+    (the models and postures built first)."""
     bare = BareStepping(cases, models, nthread)
+    cpu = time.process_time()
     bare.step(cases[0].steps)
-    return bare.seconds
+    return bare.seconds, time.process_time() - cpu
 
 
-def command_seconds(name: str, cases: list[Case], duration_s: float) -> float:
-    """Wall time of the command's code path for the grid [s], into a fresh folder."""
+def command_seconds(name: str, cases: list[Case], duration_s: float) -> tuple[float, float]:
+    """Wall and CPU time (this process's, every thread) of the command's code path for the grid [s],
+    into a fresh folder."""
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
-        t0 = time.perf_counter()
+        t0, cpu = time.perf_counter(), time.process_time()
         if name == "paper":
             from bracemj.cli.main import main as cli
 
@@ -202,26 +205,34 @@ def command_seconds(name: str, cases: list[Case], duration_s: float) -> float:
             from bracemj.studies.sweep.runner import run_into
 
             run_into(cases, out_dir=Path(tmp) / "out", executor=None, workers=1, batch_size=None, progress=False)
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - cpu
 
 
 def measure_end_to_end(name: str, cases: list[Case], *, duration_s: float, nthread: int, repeats: int) -> float:
-    """Print bare / command / bare for each repeat; return the median ratio command / bare."""
+    """Print bare / command / bare for each repeat; return the median ratio command / bare.
+
+    Beside the wall-time ratio, the ratio of CPU seconds (the same mean of the two bare ones):
+    other jobs on the machine move it less, as a job that takes a CPU from one of them delays its
+    wall time but not its CPU time (bare and command both keep every CPU busy).
+    """
     models = ModelCache()
     for c in cases:
         initial_qpos(c, models.arm(c))
-    ratios, bares, commands = [], [], []
+    ratios, cpu_ratios, bares, commands = [], [], [], []
     print(f"[{name}] end to end: {len(cases)} runs x {cases[0].steps} steps")
     for r in range(repeats):
-        before = bare_seconds(cases, models, nthread)
-        command = command_seconds(name, cases, duration_s)
-        after = bare_seconds(cases, models, nthread)
+        (before, before_cpu) = bare_seconds(cases, models, nthread)
+        (command, command_cpu) = command_seconds(name, cases, duration_s)
+        (after, after_cpu) = bare_seconds(cases, models, nthread)
         ratios.append(command / (0.5 * (before + after)))
+        cpu_ratios.append(command_cpu / (0.5 * (before_cpu + after_cpu)))
         bares += [before, after]
         commands.append(command)
         print(f"  repeat {r + 1}: bare {before:.2f} s, command {command:.2f} s, bare {after:.2f} s; "
-              f"ratio {ratios[-1]:.3f}")
+              f"ratio {ratios[-1]:.3f} (CPU {before_cpu:.2f} / {command_cpu:.2f} / {after_cpu:.2f} s: "
+              f"{cpu_ratios[-1]:.3f})")
     ratio = statistics.median(ratios)
+    print(f"  median CPU ratio command / bare: {statistics.median(cpu_ratios):.3f}")
     # Other jobs only ever slow a measurement down: the fastest of each is the least disturbed.
     print(f"  median ratio command / bare: {ratio:.3f}; fastest command / fastest bare: "
           f"{min(commands):.2f} / {min(bares):.2f} s = {min(commands) / min(bares):.3f}")
