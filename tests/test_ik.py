@@ -170,3 +170,22 @@ def test_unreachable_message_names_only_the_joints_that_move_the_site(planar):
     with pytest.raises(CaseError, match=r"elbow.*out of reach of joints \['j1', 'j2'\] within") as info:
         solve_posture(planar, targets=[SiteTarget("elbow", (0.0, 3.0, 0.0))], q0=np.full(4, 0.1))
     assert "'j3'" not in str(info.value)
+
+
+def test_reused_work_data_gives_a_fresh_solve(planar, spatial):
+    """A thread reuses its MjData and mink Configuration per model: a solve after others of the
+    same and another model (one of them failing midway) equals, bit for bit, the same solve in a
+    new thread (where both are new)."""
+    import threading
+
+    q0 = np.array([0.5, -1.0, 0.4, -0.6])
+    targets = [SiteTarget("elbow", (0.0, 0.7, 0.1)), SiteTarget("hand", (0.0, 1.3, 0.4))]
+    fresh: list[np.ndarray] = []
+    worker = threading.Thread(target=lambda: fresh.append(solve_posture(planar, targets=targets, q0=q0)))
+    worker.start()
+    worker.join()
+    solve_posture(planar, targets=[SiteTarget("hand", (0.0, 1.1, 0.9))], q0=np.full(4, 0.3))
+    with pytest.raises(CaseError):
+        solve_posture(planar, targets=[SiteTarget("hand", (0.0, 3.0, 0.0))], q0=np.full(4, 0.1))
+    solve_posture(spatial, targets=[SiteTarget("tip", (0.5, -0.1, 0.6))], q0=np.array([0.2, -0.3, -0.5]))
+    assert solve_posture(planar, targets=targets, q0=q0).tobytes() == fresh[0].tobytes()

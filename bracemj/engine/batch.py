@@ -226,10 +226,11 @@ class BatchEngine:
         return groups
 
     def _fused_args(self) -> list[tuple] | None:
-        """Per group, the arguments of :func:`bracemj.engine.kernels_step.control_step` after the
-        time (the law's parameters from a controller of the group's runs), bound once; None where
-        the step is not one compiled call per group: a group whose runs are not contiguous, or
-        another law than the paper's."""
+        """Per group, (the group, its law bound once by :func:`bracemj.engine.block.bind_control`, the
+        arguments of :func:`bracemj.engine.kernels_step.control_step` after the time: the law's
+        parameters from a controller of the group's runs; :meth:`_block_plan` puts the block's rows in
+        place of their q̇, sites and outputs); None where the step is not one compiled call per group:
+        a group whose runs are not contiguous, or another law than the paper's."""
         if not isinstance(self._controller, PaperController):
             return None
         if any(not isinstance(g.index, slice) for g in self._groups):
