@@ -26,6 +26,7 @@ solution. No randomness: the branch (elbow-up etc.) is the one reached from ``q0
 from __future__ import annotations
 
 import dataclasses
+import threading
 from collections.abc import Sequence
 
 import mink
@@ -41,6 +42,9 @@ POSTURE_TOLERANCE_M = 1e-9
 _HANDOVER_M = 1e-6
 #: Joint step [rad or m] below which an iteration counts as stalled.
 _STALL = 1e-14
+#: Models whose work data a thread keeps (:func:`_work`).
+_WORK_MODELS = 4
+_WORK = threading.local()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +115,8 @@ def solve_posture(
     if not targets or not tolerance_m > 0.0 or max_iterations < 1:
         raise CaseError(f"solve_posture needs >= 1 target, tolerance_m > 0 [m] and max_iterations >= 1; got "
                             f"{len(targets)} targets, tolerance_m={tolerance_m}, max_iterations={max_iterations}")
-    sites = _Sites(model, targets)
+    data, configuration = _work(model)
+    sites = _Sites(model, targets, data=data)
     names, chain = _joint_chain(model, joints)
     q = np.array(q0, dtype=float).reshape(-1)
     if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
@@ -119,7 +124,7 @@ def solve_posture(
     q[chain.qadr] = np.clip(q[chain.qadr], chain.lo, chain.hi)
     if all(t.axes is None for t in targets) and len(names):
         # Take only the movable coordinates: the QP holds frozen dofs only to round-off.
-        q[chain.qadr] = np.clip(_mink_phase(model, q, targets, sites.goals, chain.dofs, chain.limited.any(),
+        q[chain.qadr] = np.clip(_mink_phase(configuration, q, targets, sites.goals, chain.dofs, chain.limited.any(),
                                             max_iterations)[chain.qadr], chain.lo, chain.hi)
     if len(names):
         q = _gauss_newton(sites, chain, q, tolerance_m=tolerance_m, max_iterations=max_iterations)
@@ -136,14 +141,14 @@ def solve_posture(
 
 
 class _Sites:
-    """The targets' sites, projectors and goals, and the stacked residual and Jacobian on one MjData.
+    """The targets' sites, projectors and goals, and the stacked residual and Jacobian on ``data``.
 
     Raises:
         ModelError: A target names no site of the model (the message lists the valid names).
         CaseError: A goal is not 3 finite numbers, or the axes are degenerate.
     """
 
-    def __init__(self, model: mujoco.MjModel, targets: Sequence[SiteTarget]) -> None:
+    def __init__(self, model: mujoco.MjModel, targets: Sequence[SiteTarget], *, data: mujoco.MjData) -> None:
         site_names = _names(model, mujoco.mjtObj.mjOBJ_SITE, model.nsite)
         self.ids, self.projectors, self.goals = [], [], []
         for t in targets:
@@ -157,7 +162,7 @@ class _Sites:
             self.ids.append(site_names.index(t.site))
             self.projectors.append(_projector(t))
             self.goals.append(goal)
-        self.model, self.data = model, mujoco.MjData(model)
+        self.model, self.data = model, data
         self._jacp = np.zeros((3, model.nv))
 
     def residual(self, qpos: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -257,10 +262,28 @@ def _pinned_step(J: np.ndarray, r: np.ndarray, q: np.ndarray, lo: np.ndarray, hi
     return step
 
 
-def _mink_phase(model: mujoco.MjModel, q: np.ndarray, targets: Sequence[SiteTarget], goals: list[np.ndarray],
-                dofs: np.ndarray, has_limits: bool, max_iterations: int) -> np.ndarray:
-    """mink differential IK with full steps (dt = 1) until every site is within ``_HANDOVER_M``."""
-    configuration = mink.Configuration(model, q)
+def _work(model: mujoco.MjModel) -> tuple[mujoco.MjData, mink.Configuration]:
+    """An MjData and a mink Configuration of ``model`` for this thread, reset to a new MjData's
+    defaults: kept for the thread's last :data:`_WORK_MODELS` models (a sweep solves one model's
+    postures many times; allocating the two costs about 3 ms for a 7-dof arm, more than its solve)."""
+    kept = _WORK.__dict__.setdefault("models", {})
+    work = kept.pop(id(model), None)
+    if work is None or work[0] is not model:
+        work = (model, mujoco.MjData(model), mink.Configuration(model))
+    kept[id(model)] = work   # (the model held: its id is not reused while kept)
+    while len(kept) > _WORK_MODELS:
+        del kept[next(iter(kept))]
+    mujoco.mj_resetData(model, work[1])
+    mujoco.mj_resetData(model, work[2].data)
+    return work[1], work[2]
+
+
+def _mink_phase(configuration: mink.Configuration, q: np.ndarray, targets: Sequence[SiteTarget],
+                goals: list[np.ndarray], dofs: np.ndarray, has_limits: bool, max_iterations: int) -> np.ndarray:
+    """mink differential IK with full steps (dt = 1) until every site is within ``_HANDOVER_M``, on
+    ``configuration`` (reset: :func:`_work`) from q."""
+    model = configuration.model
+    configuration.update(q)
     tasks = [mink.FrameTask(t.site, "site", position_cost=1.0, orientation_cost=0.0, lm_damping=1.0) for t in targets]
     frozen = sorted(set(range(model.nv)) - {int(d) for d in dofs})
     constraints = [mink.DofFreezingTask(model, dof_indices=frozen)] if frozen else None
