@@ -90,12 +90,13 @@ def test_written_table_is_the_error_to_the_closed_form_circle(short_study, tmp_p
 
 
 def test_cli_refuses_an_unreachable_start_before_writing(tmp_path, capsys):
-    """The incline case with the centre moved out of reach: exit 2, one line, no folder."""
+    """The incline case with the centre moved out of reach: exit 2, one line, no folder (the case's
+    own initial posture is refused as the case loads, before the study's positions are tried)."""
     out = tmp_path / "out"
     case = tmp_path / "far.toml"
     text = shipped_cases()["incline"].read_text()
     case.write_text(text.replace("center_m = [0.0, 0.9, 0.5]", "center_m = [0.0, 2.9, 0.5]"))
     assert main(["study", "initial-values", "--case", str(case), "--duration", "0.01", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "initial hand position 1" in err and "\n" not in err
+    assert "initial posture" in err and "reachable distances are 0 to 1 m" in err and "\n" not in err
     assert not out.exists()
