@@ -306,8 +306,7 @@ class RunningSummary:
                     eq1_residual_max_N=None, eq1_residual_rms_N=None,
                     contact_lost_s=lost, contact_lost_after_3s_s=lost_late, contact_lost_first_s=first,
                     contact_made_s=made, drift_max_m=ok(float(self.drift_max[i, j])),
-                    separation_max_m=ok(float(self.separation_max[i, j]))
-                    if np.isfinite(self.separation_max[i, j]) else None,
+                    separation_max_m=ok(_finite(float(self.separation_max[i, j]))),
                     normal_force_error_mean_after_3s_N=ok(
                         float(self.normal_sum[i, j] / self.late_steps - b.force_N) if has_late else None),
                     normal_force_error_max_after_3s_N=ok(
