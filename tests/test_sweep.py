@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import math
@@ -452,3 +453,44 @@ def test_a_sweep_off_the_paper_plane_writes_its_own_coordinates(tmp_path):
     assert [float(row[f"brace_{a}_m"]) for a in "xyz"] == [0.55, 0.0, 0.0]
     summary = (out / "summary.md").read_text()
     assert "brace y grid [m]" in summary and "S grid" not in summary and "S = y_c" not in summary
+
+
+def test_a_horseshoe_figure_is_drawn_once_with_the_pixels_of_matplotlibs_double_draw(tmp_path, monkeypatch):
+    """``_save`` drops the placeholder layout engine ``tight_layout`` leaves, so ``savefig`` draws the
+    figure once instead of a layout pass and a draw; the PNG must be byte for byte the one written
+    with the placeholder kept (matplotlib's own two-draw path)."""
+    from matplotlib.figure import Figure
+
+    from bracemj.studies.sweep.figures import plot_load
+
+    rows = [{"load_kg": 0.0, "force_N": 30.0, "center_y_m": yc, "center_z_m": 0.5, "brace_y_m": yb,
+             "energy_after_3s_J": 1000.0 + 800.0 * (yb - 0.5) ** 2 + 100.0 * yc, "status": status,
+             "run_status": status}
+            for yc in PAPER_CENTERS_Y_M
+            for yb, status in ((0.3, "ok"), (0.4, "ok"), (0.5, "ok"), (0.6, "contact-lost"))]
+    draws = []
+    draw = Figure.draw
+    monkeypatch.setattr(Figure, "draw", lambda self, renderer: (draws.append(1), draw(self, renderer))[1])
+    once = plot_load(rows, force_N=30.0, load_kg=0.0, path=tmp_path / "once.png")
+    assert len(draws) == 1
+    engine = Figure.set_layout_engine
+    # tight_layout's own calls go through, _save's (None) not: the placeholder engine stays
+    monkeypatch.setattr(Figure, "set_layout_engine",
+                        lambda self, layout=None, **k: None if layout is None else engine(self, layout, **k))
+    twice = plot_load(rows, force_N=30.0, load_kg=0.0, path=tmp_path / "twice.png")
+    assert len(draws) == 3
+    assert once.read_bytes() == twice.read_bytes()
+
+
+def test_a_grid_builds_its_cases_once_and_hands_out_copies():
+    """``Grid.cases`` is computed once per grid (the CLI checks it before the sweep runs it): equal
+    lists each call, never the same list object, and a grid that cannot be built raises every time."""
+    grid = Grid(base=paper_case(), loads_kg=(0.0, 0.4), centers_y_m=(0.9,), braces_y_m=(0.5, 0.6))
+    first, second = grid.cases(), grid.cases()
+    assert first == second and first is not second and len(first) == 4
+    first.clear()
+    assert len(grid.cases()) == 4
+    bad = dataclasses.replace(grid, loads_kg=(-1.0,))
+    for _ in range(2):
+        with pytest.raises(CaseError, match="hand loads must be >= 0 kg"):
+            bad.cases()

@@ -13,6 +13,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from bracemj import __version__
@@ -286,6 +287,7 @@ class RunningSummary:
         h = self.h
         out = []
         has_late = self.late_steps > 0
+        postures: dict[int, mujoco.MjData] = {}   # one MjData per compiled model, reset for each run
         for i, (case, arm) in enumerate(zip(cases, arms, strict=True)):
             braced = case.braced and self.p > 0
             diverged = bool(self.diverged[i])
@@ -294,7 +296,10 @@ class RunningSummary:
                 return None if diverged else x
 
             braces = []
-            statics = brace_determinacy(case, arm.model, initial_data(case, arm)) if braced else []
+            statics = []
+            if braced:
+                data = postures[id(arm.model)] = initial_data(case, arm, data=postures.get(id(arm.model)))
+                statics = brace_determinacy(case, arm.model, data)
             for j, b in enumerate(case.active_braces):
                 lost, lost_late, first, made = self._contact(i, j, steps)
                 braces.append(BraceSummary(

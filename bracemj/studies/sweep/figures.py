@@ -88,6 +88,9 @@ def _center_label(row: dict[str, Any], *, paper_plane: bool) -> str:
 def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
     """Write ``fig`` as PNG, atomically."""
     fig.tight_layout()
+    # tight_layout leaves a placeholder layout engine, for which savefig would lay out and draw
+    # the whole figure once more, unrendered, before the real draw (the pixels are the same).
+    fig.set_layout_engine(None)
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")

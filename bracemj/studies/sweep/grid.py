@@ -10,6 +10,7 @@ default is the paper's Fig. 9 grid (357 runs); for any other case, the case's ow
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -184,10 +185,16 @@ class Grid:
     def cases(self) -> list[Case]:
         """The runs: force-major, then load, centre and bracing position (the CSV's row order).
 
+        Built once per grid (the command checks them before it runs them).
+
         Raises:
             CaseError: A case with no braces, an empty axis, more than :attr:`max_runs` runs, a
                 negative load or a run that cannot be built (the message names the run).
         """
+        return list(self._cases)
+
+    @functools.cached_property
+    def _cases(self) -> tuple[Case, ...]:
         if not self.base.active_braces:
             raise CaseError(f"the sweep moves the first brace's target; case {self.base.name!r} has no "
                             "active brace (give a braced case)")
@@ -211,7 +218,7 @@ class Grid:
                             where = (f"load {load:g} kg, centre y {yc:g} m, z {self.center_z_m:g} m, brace y {yb:g} m"
                                      + ("" if force is None else f", force {force:g} N"))
                             raise CaseError(f"run ({where}): {exc}") from None
-        return out
+        return tuple(out)
 
 
 def in_paper_plane(arm: Arm) -> bool:
