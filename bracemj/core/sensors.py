@@ -127,6 +127,11 @@ class Sensors:
                             f"{timestep_s:g} s, got {self.control_period_s:g} s ({ratio:.6g} steps)")
         return steps
 
+    def filter_alpha(self, period_s: float) -> float:
+        """The velocity filter's alpha = 1 - exp(-2 pi f_v T) at the control period T [s] [-] (1: no filter)."""
+        f = self.velocity_filter_Hz
+        return 1.0 if f is None else -math.expm1(-2.0 * math.pi * f * period_s)
+
 
 def velocity_lag_rad(sensors: Sensors, *, timestep_s: float, frequency_Hz: float) -> float:
     r"""Phase lag [rad] of the velocity a law acts with behind the plant's velocity, at f: the
@@ -156,8 +161,7 @@ def velocity_lag_rad(sensors: Sensors, *, timestep_s: float, frequency_Hz: float
     hold = omega * period_s * (sensors.delay_periods + 0.5)
     if not sensors.velocity_from_encoder or omega == 0.0:
         return hold
-    f = sensors.velocity_filter_Hz
-    alpha = 1.0 if f is None else -math.expm1(-2.0 * math.pi * f * period_s)
+    alpha = sensors.filter_alpha(period_s)
     z = np.exp(-1j * omega * period_s)
     reading = alpha * (1.0 - z) / (1j * omega * period_s * (1.0 - (1.0 - alpha) * z))
     return hold - float(np.angle(reading))
@@ -206,9 +210,8 @@ class SensorChain:
         counts = sensors.encoder_counts_per_rev
         #: Joint resolution 2 pi / (N k) [rad], or None for the exact angle.
         self.resolution_rad = None if counts is None else 2.0 * math.pi / (counts * gear)
-        f = sensors.velocity_filter_Hz
         #: The filter's alpha = 1 - exp(-2 pi f T) [-] (1: no filter).
-        self.alpha = 1.0 if f is None else -math.expm1(-2.0 * math.pi * f * self.period_s)
+        self.alpha = sensors.filter_alpha(self.period_s)
         exact = np.zeros(n)  # the kernel's "no quantization"
         self._counts_per_rad = exact if counts is None else 1.0 / self.resolution_rad
         self._resolution_rad = exact if counts is None else self.resolution_rad

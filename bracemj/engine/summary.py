@@ -154,9 +154,9 @@ class RunSummary:
         return "contact-lost" if summary["status"] == "ok" and summary.get("contact_lost_s") else summary["status"]
 
 
-def _finite(value: float) -> float | None:
-    """``value``, or None for an unbounded one (summary.json has no infinity)."""
-    return value if math.isfinite(value) else None
+def finite_or_none(value: float) -> float | None:
+    """``value`` as a float, or None for an unbounded or undefined one (JSON has no infinity or NaN)."""
+    return float(value) if math.isfinite(value) else None
 
 
 class RunningSummary:
@@ -311,14 +311,15 @@ class RunningSummary:
                     eq1_residual_max_N=None, eq1_residual_rms_N=None,
                     contact_lost_s=lost, contact_lost_after_3s_s=lost_late, contact_lost_first_s=first,
                     contact_made_s=made, drift_max_m=ok(float(self.drift_max[i, j])),
-                    separation_max_m=ok(_finite(float(self.separation_max[i, j]))),
+                    separation_max_m=ok(finite_or_none(self.separation_max[i, j])),
                     normal_force_error_mean_after_3s_N=ok(
                         float(self.normal_sum[i, j] / self.late_steps - b.force_N) if has_late else None),
                     normal_force_error_max_after_3s_N=ok(
                         float(max(self.normal_max[i, j] - b.force_N, b.force_N - self.normal_min[i, j]))
                         if has_late else None),
                     normal_force_determined=statics[j].determined if statics else None,
-                    normal_force_band_N=[statics[j].band_N[0], _finite(statics[j].band_N[1])] if statics else None,
+                    normal_force_band_N=([statics[j].band_N[0], finite_or_none(statics[j].band_N[1])]
+                                         if statics else None),
                 ))
             lost, lost_late, first, made = self._contact(i, self.p, steps) if braced else (None, None, None, None)
             # One rule everywhere: a lift-off counts once the E* window has started (t >= 3 s); one

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bracemj.core.case import SETTLE_TIME_S
+from bracemj.engine.summary import finite_or_none
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -74,7 +75,7 @@ class Check:
         """The JSON record: name, value, tolerance, unit, passed, why undecided (and the description)."""
         return {
             "name": self.name,
-            "value": _finite_or_none(self.value),
+            "value": finite_or_none(self.value),
             "tolerance": self.tolerance,
             "comparison": ">=" if self.at_least else "<=",
             "unit": self.unit,
@@ -82,10 +83,6 @@ class Check:
             "undecided": self.undecided,
             "description": self.description,
         }
-
-
-def _finite_or_none(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
 
 
 @dataclasses.dataclass(frozen=True)
