@@ -40,11 +40,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import mujoco
+import numba
 import numpy as np
 from mujoco import batch as mjbatch
 
 from bracemj.core import compat
 from bracemj.core.case import Case, resolve_mjcf
+from bracemj.core.jit import JIT_OPTIONS
 from bracemj.core.model import Arm, build_model
 from bracemj.engine import block
 from bracemj.engine.loop import CHECK_EVERY_STEPS
@@ -249,10 +251,10 @@ class BatchEngine:
 
     def _block_plan(self, rec: dict[str, np.ndarray], sites: np.ndarray) -> list[tuple[list, list]] | None:
         """Per step i of a block: each group's law call (:meth:`_fused_args`) with the law's
-        outputs the block's rows i (q̇, the sites' positions, the voltages, the hand's error and
-        rank(B) written there by the law, not copied after it), and the (row i, bound field) pairs
-        that take ``act`` (row i + 1) and ``sensordata`` after the step; None where the step is not
-        one compiled call per group (then every copy goes through :meth:`_field`)."""
+        outputs the block's rows i (q̇, the sites' positions, the motors' current before the step,
+        the voltages, the hand's error and rank(B) written there by the law, not copied after it),
+        and the (row i, bound field) pairs that take ``sensordata`` after the step; None where the
+        step is not one compiled call per group (then every copy goes through :meth:`_field`)."""
         if self._fused is None:
             return None
         plan = []
@@ -260,11 +262,10 @@ class BatchEngine:
             laws = []
             for g, step_law, (layout, arrays, params, gathered, law_out) in self._fused:
                 j = g.index
-                rows = (gathered._replace(qvel=rec["qvel"][i, j], site_pos=sites[i, j]),
+                rows = (gathered._replace(qvel=rec["qvel"][i, j], site_pos=sites[i, j], current=rec["cur"][i, j]),
                         law_out._replace(volt=rec["volt"][i, j], err=rec["err"][i, j], rank=rec["rank"][i, j]))
                 laws.append((step_law, (layout, arrays, params, *rows)))
-            copies = [pair for g in self._groups for pair in ((rec["cur"][i + 1, g.index], g.fields["act"]),
-                                                              (rec["sens"][i, g.index], g.fields["sensordata"]))]
+            copies = [(rec["sens"][i, g.index], g.fields["sensordata"]) for g in self._groups]
             plan.append((laws, copies))
         return plan
 
@@ -319,8 +320,7 @@ class BatchEngine:
         sites = z((block, n, len(self._groups[0].sites), 3))
         rec["brace"] = sites[:, :, 1:1 + p]
         plan = self._block_plan(rec, sites)
-        warn0 = [compat.batch_warning_counts(g.batch.warning) for g in self._groups]
-        self._field("act", out=rec["cur"][0])
+        warn0 = [g.batch.warning.copy() for g in self._groups]
         # Simulation time, accumulated as MuJoCo accumulates data.time (every run steps with the
         # same h, so one float serves all; the single run reads data.time).
         t = 0.0
@@ -334,12 +334,12 @@ class BatchEngine:
                     if (k0 + i) % CHECK_EVERY_STEPS == CHECK_EVERY_STEPS - 1:
                         self._check(warn0, acc, (k0 + i + 1) * h)
                 self._check(warn0, acc, (k0 + kb) * h)
+                self._field("act", out=rec["cur"][kb])   # (each step's law took the current before it)
                 rec["found"][:kb] = rec["sens"][:kb, :, self._found]
                 rec["normal"][:kb] = rec["sens"][:kb, :, self._found + 1]
-                rec["drift"][:kb] = tangential_drift(rec["brace"][:kb], target_m=self._targets, normal=self._normals)
+                tangential_drift(rec["brace"][:kb], target_m=self._targets, normal=self._normals, out=rec["drift"][:kb])
                 acc.reduce(rec, k0=k0, count=kb, motor=self._motor)
                 self._set_live(acc)   # runs found non-finite
-                rec["cur"][0] = rec["cur"][kb]
                 k0 += kb
                 if progress is not None:
                     progress(n * kb / steps)
@@ -375,16 +375,16 @@ class BatchEngine:
               plan: tuple[list, list] | None) -> None:
         """Control, step and record step ``i`` of the block for every live run (``plan``: the
         block's step i of :meth:`_block_plan`)."""
-        volt = rec["volt"][i]
         if plan is not None and self._live is None:   # one compiled call per Batch, its outputs in the rows
             lost = 0
             for step_law, args in plan[0]:
                 lost += step_law(time_s, *args)[0]
             if lost:
+                volt = rec["volt"][i]
                 self._rank_lost(np.flatnonzero(rec["rank"][i] < self.p), volt, acc, time_s=time_s)
                 for g in self._groups:
                     g.fields["ctrl"][:] = volt[g.index]
-        elif not self._control(rec, i, volt, acc, time_s=time_s):
+        elif not self._control(rec, i, rec["volt"][i], acc, time_s=time_s):
             return
         for g in self._groups:
             if g.live is not None and not len(g.live):
@@ -393,9 +393,9 @@ class BatchEngine:
                 g.batch.step(g.live, stage=_STAGE_VEL)
             except mjbatch.SimulationError as exc:
                 acc.diverge(g.sims[exc.ids], time_s=time_s, cause=str(exc))   # ids: the batch's own
-        self._set_live(acc)
+        if acc.count:
+            self._set_live(acc)
         if plan is None:
-            self._field("act", out=rec["cur"][i + 1])
             self._field("sensordata", out=rec["sens"][i])
         else:
             for row, field in plan[1]:
@@ -407,6 +407,7 @@ class BatchEngine:
         Python per step, or stopped runs); their voltages into ``ctrl``. False: none is live."""
         fields = {name: self._field(name) for name in _STATE_FIELDS}
         fields["qvel"] = self._field("qvel", out=rec["qvel"][i])
+        self._field("act", out=rec["cur"][i])
         if self._live is not None:   # stopped runs: no voltage, and no rank for rank_B_min
             volt[:] = 0.0
             rec["rank"][i] = self.p
@@ -434,13 +435,27 @@ class BatchEngine:
         self._set_live(acc)
 
     def _check(self, warn0: list[np.ndarray], acc: RunningSummary, time_s: float) -> None:
-        """Mark runs diverged whose MuJoCo warning counters rose (the single run raises there)."""
+        """Mark runs diverged whose MuJoCo warning counters rose since ``warn0`` (each group's
+        ``Batch.warning`` at the start; the single run raises there)."""
         for g, w0 in zip(self._groups, warn0, strict=True):
-            rose = compat.batch_warning_counts(g.batch.warning) != w0
+            if not _differs(g.batch.warning, w0):
+                continue
+            rose = compat.batch_warning_counts(g.batch.warning) != compat.batch_warning_counts(w0)
             for j in np.flatnonzero(rose.any(axis=1)):
                 names = [compat.WARNING_NAMES[w] for w in np.flatnonzero(rose[j])]
                 acc.diverge(g.sims[[j]], time_s=time_s, cause=f"MuJoCo warning {', '.join(names)}")
         self._set_live(acc)
+
+
+@numba.njit(**JIT_OPTIONS)
+def _differs(a, b):  # pragma: no cover - compiled
+    """Whether two int32 arrays of one shape (3-d) differ anywhere (one pass, no temporaries)."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            for k in range(a.shape[2]):
+                if a[i, j, k] != b[i, j, k]:
+                    return True
+    return False
 
 
 def run_batch(cases: Sequence[Case], *, nthread: int = 0, models: ModelCache | None = None,

@@ -20,9 +20,9 @@ from bracemj import __version__
 from bracemj.core import compat
 from bracemj.core.case import SETTLE_TIME_S, Case
 from bracemj.core.determinacy import brace_determinacy
-from bracemj.core.energy import step_energy
 from bracemj.core.model import Arm
 from bracemj.core.surfaces import Surface
+from bracemj.engine import fold
 from bracemj.law.build import initial_data, trajectory_reachable
 
 
@@ -31,20 +31,25 @@ def versions() -> dict[str, str]:
     return {"bracemj": __version__, "mujoco": compat.MUJOCO_VERSION, "numpy": np.__version__}
 
 
-def motor_constants(arms: Sequence[Arm]) -> dict[str, np.ndarray]:
+def motor_constants(arms: Sequence[Arm]) -> fold.Motors:
     """R [Ohm], L [H], K [N m/A] and gear [-] of each run's motors, each (n, nu)."""
-    return {
-        name: np.stack([getattr(a, name) for a in arms])
-        for name in ("resistance_ohm", "inductance_H", "motorconst_Nm_per_A", "gear")
-    }
+    return fold.Motors(*(np.stack([getattr(a, name) for a in arms]) for name in fold.Motors._fields))
 
 
-def tangential_drift(pos_m: np.ndarray, *, target_m: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Distance of brace sites from their targets along the surface, (..., p) [m]: the offset
-    with its component along the target's normal removed."""
-    off = pos_m - target_m
-    tang = off - np.sum(off * normal, axis=-1, keepdims=True) * normal
-    return np.linalg.norm(tang, axis=-1)
+def tangential_drift(pos_m: np.ndarray, *, target_m: np.ndarray, normal: np.ndarray,
+                     out: np.ndarray | None = None) -> np.ndarray:
+    """Distance of brace sites from their targets along the surface, (count, n, p) [m]: the
+    offset with its component along the target's normal removed (:func:`bracemj.engine.fold.tangential_drift`).
+
+    Args:
+        pos_m: The sites' positions, (count, n, p, 3) [m].
+        target_m: Their targets, (n, p, 3) [m].
+        normal: The surface's unit normal at each target, (n, p, 3) [-].
+        out: Where to write it (default: a new array).
+    """
+    out = np.empty(pos_m.shape[:3]) if out is None else out
+    fold.tangential_drift(pos_m, target_m, normal, out)
+    return out
 
 
 @dataclasses.dataclass
@@ -216,55 +221,34 @@ class RunningSummary:
                 self.diverged_s[s] = time_s
                 self.diverged_cause[s] = cause
 
-    def reduce(self, rec: dict[str, np.ndarray], *, k0: int, count: int, motor: dict[str, np.ndarray]
+    def reduce(self, rec: dict[str, np.ndarray], *, k0: int, count: int, motor: fold.Motors
                ) -> tuple[np.ndarray, np.ndarray]:
-        """Fold steps k0 .. k0 + count - 1 of the block into the running figures.
+        """Fold steps k0 .. k0 + count - 1 of the block into the running figures
+        (:func:`bracemj.engine.fold.fold_block`).
 
         Returns:
             (energy, normal): the input energy of each motor in each step (count, n, nu) [J]
             and the normal forces (count, n, p) [N], 0 where a sensor found no contact.
         """
-        h = self.h
-        e = step_energy(
-            voltage_V=rec["volt"][:count], current_before_A=rec["cur"][:count], current_after_A=rec["cur"][1:count + 1],
-            joint_velocity_rad_per_s=rec["qvel"][:count], resistance_ohm=motor["resistance_ohm"][None],
-            inductance_H=motor["inductance_H"][None], motorconst_Nm_per_A=motor["motorconst_Nm_per_A"][None],
-            gear=motor["gear"][None], timestep_s=h,
-        )
+        block = fold.Block(*(rec[name][:count + 1 if name == "cur" else count] for name in fold.Block._fields))
+        figures = fold.Figures(*(getattr(self, name) for name in fold.Figures._fields))
+        n, nu = self.energy.shape
+        out = fold.Folded(np.empty(count, dtype=bool), np.empty((count, n, nu)), np.empty((count, n, self.p)),
+                          np.empty((count, n, self.p), dtype=bool), np.empty(n, dtype=np.int64))
+        late_steps, counted = fold.fold_block(block, motor, self.h, k0, SETTLE_TIME_S - 0.5 * self.h, figures, out)
+        e, late = out.energy, out.late
         self.energy += e.sum(axis=0)
-        t = (k0 + np.arange(count)) * h
-        late = t >= SETTLE_TIME_S - 0.5 * h
-        normal = np.where(rec["found"][:count] > 0, rec["normal"][:count], 0.0)
-        if late.any():
+        if late_steps:
             self.energy_late += e[late].sum(axis=0)
-            err = rec["err"][:count][late]
-            self.err_max = np.maximum(self.err_max, err.max(axis=0))
+            err = block.err[late]
             self.err_sq += (err * err).sum(axis=0)
-            self.normal_sum += normal[late].sum(axis=0)
-            if self.p:
-                self.normal_min = np.minimum(self.normal_min, normal[late].min(axis=0))
-                self.normal_max = np.maximum(self.normal_max, normal[late].max(axis=0))
-            self.late_steps += int(late.sum())
-        per_brace = normal > 0.0
-        touching = np.concatenate([per_brace, per_brace.all(axis=2, keepdims=True)], axis=2)   # (count, n, p + 1)
-        steps = k0 + np.arange(count)[:, None, None]
-        first_touch = np.where(touching.any(axis=0), k0 + np.argmax(touching, axis=0), -1)
-        self.made = np.where((self.made < 0) & (first_touch >= 0), first_touch, self.made)
-        lost = (~touching) & (self.made >= 0) & (steps >= self.made)
-        first_lost = np.where(lost.any(axis=0), k0 + np.argmax(lost, axis=0), -1)
-        self.lost_first = np.where((self.lost_first < 0) & (first_lost >= 0), first_lost, self.lost_first)
-        self.lost_steps += lost.sum(axis=0)
-        self.lost_late_steps += lost[late].sum(axis=0)
-        counted = lost[:, :, :self.p] & late[:, None, None]
-        if self.surfaces is not None and counted.any():
-            self._fold_separation(rec["brace"][:count], counted)
-        if self.p:
-            self.drift_max = np.maximum(self.drift_max, rec["drift"][:count].max(axis=0))
-            self.rank_min = np.minimum(self.rank_min, rec["rank"][:count].min(axis=0))
-        bad = ~(np.isfinite(rec["volt"][:count]).all(axis=2) & np.isfinite(rec["cur"][1:count + 1]).all(axis=2))
-        for s in np.flatnonzero(bad.any(axis=0) & ~self.diverged):
-            self.diverge(np.array([s]), time_s=float((k0 + np.argmax(bad[:, s])) * h), cause="non-finite state")
-        return e, normal
+            self.normal_sum += out.normal[late].sum(axis=0)
+            self.late_steps += late_steps
+        if self.surfaces is not None and counted:
+            self._fold_separation(rec["brace"][:count], out.counted)
+        for s in np.flatnonzero((out.first_bad >= 0) & ~self.diverged):
+            self.diverge(np.array([s]), time_s=float((k0 + out.first_bad[s]) * self.h), cause="non-finite state")
+        return out.energy, out.normal
 
     def _fold_separation(self, brace_m: np.ndarray, counted: np.ndarray) -> None:
         """Fold max C_i(r_i) [m] over the steps whose contact counts as lost, (count, n, p) mask."""

@@ -44,7 +44,7 @@ from bracemj.engine import driver
 from bracemj.engine.identify import identified
 from bracemj.engine.loop import ClosedLoop
 from bracemj.engine.simulate import Eq1Residuals
-from bracemj.engine.summary import RunningSummary, RunSummary, motor_constants
+from bracemj.engine.summary import RunningSummary, RunSummary, motor_constants, tangential_drift
 from bracemj.errors import CaseError, SimulationDiverged
 from bracemj.law.build import make_controller
 from bracemj.law.controller import eq1_normal_force
@@ -479,9 +479,8 @@ class _OnlineRows:
                 self.found[i, 0, j], self.normal[i, 0, j] = sens[sl.start], sens[sl.start + 1]
                 x["tangential"][i, j] = sens[sl.start + 2: sl.start + 4]
             brace = st.site_pos_m[0, 1:]
-            off = brace - targets
-            nrm = self.normals
-            self.drift[i, 0] = np.linalg.norm(off - np.sum(off * nrm, axis=1, keepdims=True) * nrm, axis=1)
+            tangential_drift(brace[None, None], target_m=targets[None], normal=self.normals[None],
+                             out=self.drift[i:i + 1])
             self.rank[i, 0] = cmd.rank_B[0]
             x["brace"][i], x["brace_target"][i], x["force"][i] = brace, targets, mover.force_N[0]
             applied = d.qfrc_actuator + compat.joint_side_force(loop.arm.model, d)   # with the joint-side rows
@@ -489,9 +488,10 @@ class _OnlineRows:
 
     @staticmethod
     def drift_now(pos_m: np.ndarray, target_m: np.ndarray, normal: np.ndarray) -> float:
-        """Distance of a site from its target along the surface [m]."""
-        off = pos_m - target_m
-        return float(np.linalg.norm(off - np.dot(off, normal) * normal))
+        """Distance of a site from its target along the surface [m]
+        (:func:`~bracemj.engine.summary.tangential_drift`)."""
+        return float(tangential_drift(pos_m[None, None, None], target_m=target_m[None, None],
+                                      normal=normal[None, None])[0, 0, 0])
 
     def after_block(self, k0: int, count: int) -> None:
         """The tick's steps reduced (energy per step and period, Eq. 1 residual) and kept.
