@@ -236,9 +236,10 @@ class RunningSummary:
         out = fold.Folded(np.empty(count, dtype=bool), np.empty((count, n, nu)), np.empty((count, n, self.p)),
                           np.empty((count, n, self.p), dtype=bool), np.empty(n, dtype=np.int64))
         late_steps, counted = fold.fold_block(block, motor, self.h, k0, SETTLE_TIME_S - 0.5 * self.h, figures, out)
-        e, late = out.energy, out.late
+        e = out.energy
         self.energy += e.sum(axis=0)
         if late_steps:
+            late = slice(None) if late_steps == count else out.late   # (a view where every step is late)
             self.energy_late += e[late].sum(axis=0)
             err = block.err[late]
             self.err_sq += (err * err).sum(axis=0)
