@@ -30,7 +30,6 @@ import numpy as np
 from bracemj.core import compat
 from bracemj.core import compat_compiled as mjc
 from bracemj.engine.kernels_step import control_step
-from bracemj.engine.state import DataArrays
 from bracemj.law import kernels
 from bracemj.law.compiled import bind
 
@@ -233,11 +232,6 @@ def bind_control(layout, arrays, params, gathered, out) -> Callable[..., tuple[i
     """:func:`~bracemj.engine.kernels_step.control_step` for arguments like these through
     :func:`run_block` (``count`` = 0), bound once (:func:`bracemj.law.compiled.bind`).
 
-    MuJoCo's arrays (``arrays``) and a block's (:class:`MjArrays`, :class:`BlockRecord`) are typed
-    with any layout; the law's own (``layout``, ``params``, ``gathered``, ``out``) by theirs:
-    every call passes them in the layouts of this one (the batched engine's rows of its block
-    records are contiguous, as the single run's buffers are).
-
     Returns:
         ``control(time_s, layout, arrays, params, gathered, out) -> (lost, DONE, time_s)``: the
         law at t [s] on the data as it is, ``ctrl`` set where rank(B) = p; ``lost`` the number of
@@ -248,9 +242,7 @@ def bind_control(layout, arrays, params, gathered, out) -> Callable[..., tuple[i
     mj = MjArrays(z(0), z(0), z(0), z(0, dtype=np.int32), z(0, dtype=np.int32), z(0, dtype=np.int64), z(0))
     rec = BlockRecord(z(0, dtype=np.int64), z((0, 0), dtype=np.int64), z((0, 0)), z((0, 0)), z((0, 0)))
     lead = (0, 0, 0, 0, 0, 0, False, mj, rec)
-    law = bind(run_block, *lead, 0.0, layout, arrays, params, gathered, out, any_layout=(MjArrays, BlockRecord,
-                                                                                      DataArrays))
-    return functools.partial(law, *lead)
+    return functools.partial(bind(run_block, *lead, 0.0, layout, arrays, params, gathered, out), *lead)
 
 
 def applies(loop) -> bool:

@@ -57,23 +57,19 @@ class CompileNotice(UserWarning):
     """The control law was compiled in this process (once per installation: numba caches it)."""
 
 
-def bind(dispatcher, *args, any_layout: tuple[type, ...] | None = None) -> Callable:
+def bind(dispatcher, *args) -> Callable:
     """``dispatcher``'s compiled function for arguments like ``args``, compiled (or loaded from
     numba's on-disk cache) now, called afterwards without numba's per-call type dispatch.
 
-    The arrays of the arguments that are instances of ``any_layout`` (None: of every argument)
-    are typed with any layout and writable (:func:`_any_layout`), so one MjData's contiguous
-    views and a ``Batch``'s strided or read-only bound arrays share one compiled function; the
-    other arguments keep their own types (the law's contiguous buffers, whose indexing compiles
-    to simpler address arithmetic). The caller passes arguments of those kinds on every call
-    (arrays of the same layouts, a float time): the entry point does not check them. Where it
-    had to compile, a :class:`CompileNotice` says so and for how long.
+    Every array is typed with any layout and writable (:func:`_any_layout`), so one MjData's
+    contiguous views and a ``Batch``'s strided or read-only bound arrays share one compiled
+    function. The caller passes arguments of those kinds on every call (arrays bound once, a
+    float time): the entry point does not check them. Where it had to compile, a
+    :class:`CompileNotice` says so and for how long.
     """
     misses = sum(dispatcher.stats.cache_misses.values())
     start = time.perf_counter()
-    types = tuple(_any_layout(numba.typeof(a)) if any_layout is None or isinstance(a, any_layout) else numba.typeof(a)
-                  for a in args)
-    entry = dispatcher.compile(types)
+    entry = dispatcher.compile(tuple(_any_layout(numba.typeof(a)) for a in args))
     if sum(dispatcher.stats.cache_misses.values()) > misses:
         warnings.warn(f"compiled the control law in {time.perf_counter() - start:.1f} s (once: numba caches it "
                       "on disk)", CompileNotice, stacklevel=2)
