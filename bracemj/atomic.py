@@ -11,10 +11,27 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 #: The process's umask, read once (os.umask can only be read by setting it).
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+
+
+@contextlib.contextmanager
+def _replacing(target: Path) -> Iterator[tuple[BinaryIO, Path]]:
+    """A new file next to ``target``, open for binary writing, and its path; when the block
+    ends without an exception the file is closed and replaces ``target``, else it is removed."""
+    fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    tmp = Path(name)
+    try:
+        with os.fdopen(fd, "wb") as file:
+            yield file, tmp
+        # mkstemp makes the file private (0600); give it the mode an ordinary open() would.
+        os.chmod(tmp, 0o666 & ~_UMASK)
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
@@ -23,23 +40,17 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
 
     On an exception the temporary file is removed and ``target`` is left untouched.
     """
-    target = Path(target)
-    fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    os.close(fd)
-    tmp = Path(name)
-    try:
+    with _replacing(Path(target)) as (file, tmp):
+        file.close()   # the caller opens the path itself
         yield tmp
-        # mkstemp makes the file private (0600); give it the mode an ordinary open() would.
-        os.chmod(tmp, 0o666 & ~_UMASK)
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def atomic_write_bytes(target: str | os.PathLike[str], payload: bytes) -> None:
     """Write ``payload`` to ``target`` atomically."""
-    with atomic_path(target) as tmp:
-        tmp.write_bytes(payload)
+    # Through the new file's own descriptor: reopening it by name would truncate it, and ext4
+    # then writes a truncated file back to disk when it is closed.
+    with _replacing(Path(target)) as (file, _):
+        file.write(payload)
 
 
 def atomic_write_text(target: str | os.PathLike[str], text: str) -> None:

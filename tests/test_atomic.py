@@ -4,7 +4,7 @@ import os
 
 import pytest
 
-from bracemj.atomic import atomic_path, atomic_write_text
+from bracemj.atomic import atomic_path, atomic_write_bytes, atomic_write_text
 
 
 def test_failure_leaves_the_old_file_and_no_temporary(tmp_path):
@@ -13,6 +13,15 @@ def test_failure_leaves_the_old_file_and_no_temporary(tmp_path):
     with pytest.raises(RuntimeError), atomic_path(target) as tmp:
         tmp.write_text("half")
         raise RuntimeError("interrupted")
+    assert target.read_text() == "old"
+    assert os.listdir(tmp_path) == ["out.txt"]
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
+    target = tmp_path / "out.txt"
+    atomic_write_text(target, "old")
+    with pytest.raises(TypeError):
+        atomic_write_bytes(target, "text, not bytes")
     assert target.read_text() == "old"
     assert os.listdir(tmp_path) == ["out.txt"]
 

@@ -41,6 +41,7 @@ from bracemj.engine.batch import (
 from bracemj.engine.simulate import simulate
 from bracemj.engine.state import mass_ld_kernel_solver
 from bracemj.errors import CaseError, ContactLostWarning, ControllabilityLost, ModelError, SimulationDiverged
+from bracemj.law.build import trajectory_reachable
 
 #: Double-precision unit roundoff.
 EPS = np.finfo(float).eps
@@ -413,6 +414,21 @@ def test_brace_that_cannot_move_marks_the_run_diverged(extended_scene):
     out = run_batch([still, base], nthread=1)
     assert (out[0].status, out[0].diverged_cause, out[0].diverged_s) == ("diverged", RANK_LOST_CAUSE, 0.0)
     assert out[1].to_dict() == run_batch([base], nthread=1)[0].to_dict()
+
+
+def test_batch_summary_reach_equals_the_case_check():
+    """Each run's trajectory_reachable (from the summary's own posture) is what
+    bracemj.law.build.trajectory_reachable says of its case alone, and a circle partly out of
+    reach makes the run "unreachable": a far elbow between reachable runs of the same model,
+    the free arm and two braces."""
+    paper = paper_case().replace(duration_s=SHORT_S)
+    far = paper.replace_trajectory(center_m=(0.0, 1.0, 0.5)).replace_brace(0, target_m=(0.0, 0.2, 0.0))
+    six = six_link_case(SHORT_S)
+    cases = [paper, far, paper.replace_brace(0, target_m=(0.0, 0.6, 0.0)), paper.replace(braced=False), six]
+    out = run_batch(cases, nthread=1)
+    assert [s.trajectory_reachable for s in out] == [trajectory_reachable(c, build_model(c)) for c in cases]
+    assert [s.trajectory_reachable for s in out] == [True, False, True, True, True]
+    assert out[1].status == "unreachable"
 
 
 def test_progress_counts_every_run_and_can_cancel():

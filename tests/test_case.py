@@ -8,6 +8,7 @@ import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bracemj.cli.main import main
@@ -15,7 +16,7 @@ from bracemj.core.case import SETTLE_TIME_S, Case, load_case, paper_case, shippe
 from bracemj.core.files import cases_dir
 from bracemj.core.model import build_model, model_key
 from bracemj.errors import CaseError
-from bracemj.law.build import trajectory_reachable
+from bracemj.law.build import circle_in_reach, initial_data, reachable_fraction, trajectory_reachable
 
 PAPER_TOML = cases_dir() / "paper.toml"
 SIX_LINK_TOML = cases_dir() / "six-link-two-braces.toml"
@@ -141,6 +142,27 @@ def test_trajectory_reachability():
     far = paper_case().replace_trajectory(center_m=(0.0, 1.0, 0.5)).replace_brace(0, target_m=(0.0, 0.2, 0.0))
     assert not trajectory_reachable(far, build_model(far))
     assert trajectory_reachable(paper_case(), build_model(paper_case()))
+
+
+def test_reach_from_a_given_posture_equals_a_fresh_one():
+    """circle_in_reach, reachable_fraction and trajectory_reachable from a passed MjData (one per
+    model, reset to each case's posture in turn, as a batch summary does) give what each builds
+    on its own: partly out of reach (the far elbow), within reach, no braces, the free arm and
+    two braces."""
+    paper = paper_case()
+    far = paper.replace_trajectory(center_m=(0.0, 1.0, 0.5)).replace_brace(0, target_m=(0.0, 0.2, 0.0))
+    six = load_case("six-link-two-braces")
+    cases = [far, paper, paper.replace(braces=()), paper.replace(braced=False), six,
+             six.replace_brace(0, target_m=(0.0, 0.65, 0.0)), far]
+    shared = {}
+    for case in cases:
+        arm = build_model(case)
+        data = shared[arm.xml_sha256] = initial_data(case, arm, data=shared.get(arm.xml_sha256))
+        inside = circle_in_reach(case, arm, data=data)
+        assert np.array_equal(inside, circle_in_reach(case, arm))
+        assert reachable_fraction(case, arm, data=data) == reachable_fraction(case, arm) == float(np.mean(inside))
+        assert trajectory_reachable(case, arm, data=data) == trajectory_reachable(case, arm) == bool(inside.all())
+    assert 0.0 < reachable_fraction(far, build_model(far)) < 1.0
 
 
 # --- bad case files through the CLI ---------------------------------------------------------------

@@ -1,6 +1,7 @@
 """Closed-form IK of the 2-link sub-chains and the initial posture of every case."""
 
 import math
+import shutil
 
 import mujoco
 import numpy as np
@@ -11,7 +12,7 @@ from bracemj.core.files import mjcf_dir
 from bracemj.core.kinematics import initial_posture, two_link_fk, two_link_ik
 from bracemj.core.model import build_model
 from bracemj.errors import CaseError
-from bracemj.law.build import initial_data
+from bracemj.law.build import closed_form_posture, initial_data
 
 # IK followed by FK is exact up to a few ulps of the link lengths (1 m scale): 1e-12 m.
 ROUND_TRIP_M = 1e-12
@@ -73,3 +74,32 @@ def test_keyframe_is_the_paper_start():
     q = initial_posture(elbow=(0.4, 0.0), hand=(0.9, 0.5), lengths=PAPER_LENGTHS_M)
     # the keyframe is written with 10 decimals
     np.testing.assert_allclose(model.key("braced").qpos, q, atol=1e-10)
+
+
+@pytest.mark.parametrize(("what", "edit"), [
+    ("the paper's arm", None),
+    ("joint 4's axis off x by 1e-9", ('<joint name="joint4"/>', '<joint name="joint4" axis="1 0 1e-9"/>')),
+    ("link 3 turned by 1e-9 rad", ('<body name="link3" pos="0 0.5 0">',
+                                   '<body name="link3" pos="0 0.5 0" euler="1e-9 0 0">')),
+])
+def test_closed_form_posture_only_for_the_exact_planar_arm(tmp_path, what, edit):
+    """The closed form is the paper's arm's exact posture (braced elbow and hand on target); an
+    axis or a link rotation off by even 1e-9 makes it another arm (None: the IK's)."""
+    scene = tmp_path / "mjcf"
+    shutil.copytree(mjcf_dir(), scene)
+    if edit is not None:
+        arm_xml = scene / "arm.xml"
+        assert edit[0] in arm_xml.read_text(), what
+        arm_xml.write_text(arm_xml.read_text().replace(edit[0], edit[1]))
+    case = paper_case().replace(mjcf=str(scene / "scene.xml"))
+    arm = build_model(case)
+    q = closed_form_posture(case, arm)
+    if edit is not None:
+        assert q is None, what
+        return
+    d = mujoco.MjData(arm.model)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(arm.model, d)
+    (brace,) = arm.braces
+    np.testing.assert_allclose(d.site_xpos[brace.site], case.braces[0].target_m, atol=ROUND_TRIP_M)
+    np.testing.assert_allclose(d.site_xpos[arm.hand_site], case.initial_hand_m, atol=ROUND_TRIP_M)

@@ -111,6 +111,18 @@ def test_forces_set_every_brace():
     assert [[b.force_N for b in c.braces] for c in grid.cases()] == [[10.0, 10.0], [20.0, 20.0]]
 
 
+def test_a_grid_point_is_the_base_case_with_its_fields_replaced():
+    """``case_at`` is the base case with the load, the centre, the first brace's target (lifted
+    onto its surface) and every brace's force replaced, as the case's replace methods give it."""
+    base = load_case("six-link-two-braces").replace(hand0_m=(0.0, 1.5, 0.35))
+    grid = Grid(base=base, loads_kg=(0.5,), centers_y_m=(1.5,), braces_y_m=(0.6,), center_z_m=0.35)
+    expected = (base.replace(load_kg=0.5, hand0_m=None).replace_trajectory(center_m=(0.0, 1.5, 0.35))
+                .replace_brace(0, target_m=(0.0, 0.6, 0.0)))
+    assert grid.case_at(force_N=None, load_kg=0.5, center_y_m=1.5, brace_y_m=0.6) == expected
+    forced = expected.replace_brace(0, force_N=12.0).replace_brace(1, force_N=12.0)
+    assert grid.case_at(force_N=12.0, load_kg=0.5, center_y_m=1.5, brace_y_m=0.6) == forced
+
+
 def test_sweep_cancelled_is_a_package_error():
     assert issubclass(SweepCancelled, BracemjError)
 
@@ -463,11 +475,7 @@ def test_a_horseshoe_figure_is_drawn_once_with_the_pixels_of_matplotlibs_double_
 
     from bracemj.studies.sweep.figures import plot_load
 
-    rows = [{"load_kg": 0.0, "force_N": 30.0, "center_y_m": yc, "center_z_m": 0.5, "brace_y_m": yb,
-             "energy_after_3s_J": 1000.0 + 800.0 * (yb - 0.5) ** 2 + 100.0 * yc, "status": status,
-             "run_status": status}
-            for yc in PAPER_CENTERS_Y_M
-            for yb, status in ((0.3, "ok"), (0.4, "ok"), (0.5, "ok"), (0.6, "contact-lost"))]
+    rows = _horseshoe_rows()
     draws = []
     draw = Figure.draw
     monkeypatch.setattr(Figure, "draw", lambda self, renderer: (draws.append(1), draw(self, renderer))[1])
@@ -480,6 +488,45 @@ def test_a_horseshoe_figure_is_drawn_once_with_the_pixels_of_matplotlibs_double_
     twice = plot_load(rows, force_N=30.0, load_kg=0.0, path=tmp_path / "twice.png")
     assert len(draws) == 3
     assert once.read_bytes() == twice.read_bytes()
+
+
+def _horseshoe_rows() -> list[dict]:
+    """One load's rows of a small grid: three centres, ok runs and one that lost contact each."""
+    return [{"load_kg": 0.0, "force_N": 30.0, "center_y_m": yc, "center_z_m": 0.5, "brace_y_m": yb,
+             "energy_after_3s_J": 1000.0 + 800.0 * (yb - 0.5) ** 2 + 100.0 * yc, "status": status,
+             "run_status": status}
+            for yc in PAPER_CENTERS_Y_M
+            for yb, status in ((0.3, "ok"), (0.4, "ok"), (0.5, "ok"), (0.6, "contact-lost"))]
+
+
+def test_a_horseshoe_figure_measures_each_text_once_with_the_pixels_of_the_base_canvas(tmp_path, monkeypatch):
+    """On its own Agg canvas a figure's layout and draw measure each text once (one renderer),
+    and the PNG is byte for byte, and so pixel for pixel, the one of a figure on matplotlib's
+    base canvas (a renderer for the layout, another for savefig)."""
+    from matplotlib.backends.backend_agg import RendererAgg
+    from matplotlib.figure import Figure
+
+    from bracemj.studies.sweep import figures
+
+    measured = []
+    measure = RendererAgg.get_text_width_height_descent
+    monkeypatch.setattr(RendererAgg, "get_text_width_height_descent",
+                        lambda self, s, prop, ismath: (measured.append((s, prop.get_size_in_points())),
+                                                       measure(self, s, prop, ismath))[1])
+    agg = figures.plot_load(_horseshoe_rows(), force_N=30.0, load_kg=0.0, path=tmp_path / "agg.png",
+                            paper_energy_J=1500.0)
+    assert measured and len(measured) == len(set(measured))
+    measured.clear()
+
+    def base_canvas():
+        fig = Figure(figsize=figures.FIGSIZE_IN, dpi=figures.DPI)
+        return fig, fig.subplots()
+
+    monkeypatch.setattr(figures, "_axes", base_canvas)
+    base = figures.plot_load(_horseshoe_rows(), force_N=30.0, load_kg=0.0, path=tmp_path / "base.png",
+                             paper_energy_J=1500.0)
+    assert len(measured) > len(set(measured))   # the base canvas measured texts twice
+    assert agg.read_bytes() == base.read_bytes()
 
 
 def test_a_grid_builds_its_cases_once_and_hands_out_copies():

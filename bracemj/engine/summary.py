@@ -287,7 +287,9 @@ class RunningSummary:
         h = self.h
         out = []
         has_late = self.late_steps > 0
-        postures: dict[int, mujoco.MjData] = {}   # one MjData per compiled model, reset for each run
+        # One MjData per compiled model, reset to each run's initial posture: the determinacy and
+        # the reach are read from it.
+        postures: dict[int, mujoco.MjData] = {}
         for i, (case, arm) in enumerate(zip(cases, arms, strict=True)):
             braced = case.braced and self.p > 0
             diverged = bool(self.diverged[i])
@@ -296,10 +298,8 @@ class RunningSummary:
                 return None if diverged else x
 
             braces = []
-            statics = []
-            if braced:
-                data = postures[id(arm.model)] = initial_data(case, arm, data=postures.get(id(arm.model)))
-                statics = brace_determinacy(case, arm.model, data)
+            data = postures[id(arm.model)] = initial_data(case, arm, data=postures.get(id(arm.model)))
+            statics = brace_determinacy(case, arm.model, data) if braced else []
             for j, b in enumerate(case.active_braces):
                 lost, lost_late, first, made = self._contact(i, j, steps)
                 braces.append(BraceSummary(
@@ -325,7 +325,7 @@ class RunningSummary:
             # One rule everywhere: a lift-off counts once the E* window has started (t >= 3 s); one
             # only in the start-up transient stays in contact_lost_s but leaves the run "ok".
             lost_counted = lost_late if has_late else lost
-            reachable = trajectory_reachable(case, arm)
+            reachable = trajectory_reachable(case, arm, data=data)
             status = ("diverged" if diverged else "unreachable" if not reachable
                       else "not-tracking" if has_late and self.err_max[i] > case.hand_error_limit_m
                       else "contact-lost" if braced and lost_counted > 0 else "ok")

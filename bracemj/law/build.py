@@ -42,9 +42,9 @@ def closed_form_posture(case: Case, arm: Arm) -> np.ndarray | None:
         return None
     bodies = [int(m.jnt_bodyid[j]) for j in range(4)]
     chain_ok = all(int(m.body_parentid[bodies[k + 1]]) == bodies[k] for k in range(3))
-    if not chain_ok or not np.allclose(m.jnt_axis, [1.0, 0.0, 0.0], rtol=0, atol=0) or m.jnt_pos.any():
+    if not chain_ok or not (m.jnt_axis == (1.0, 0.0, 0.0)).all() or m.jnt_pos.any():
         return None
-    if not (np.allclose(m.body_quat[bodies], [1, 0, 0, 0], rtol=0, atol=0) and not m.body_pos[bodies[0]].any()):
+    if not ((m.body_quat[bodies] == (1.0, 0.0, 0.0, 0.0)).all() and not m.body_pos[bodies[0]].any()):
         return None
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, case.braces[0].site)
     if int(m.site_bodyid[site]) != bodies[1] or not np.array_equal(m.site_pos[site], m.body_pos[bodies[2]]):
@@ -244,24 +244,45 @@ def brace_site_ids(case: Case, arm: Arm) -> list[int]:
     return [arm.hand_site, *(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, b.site) for b in case.braces)]
 
 
-@functools.lru_cache(maxsize=_POSTURE_CACHE_SIZE)
-def reachable_fraction(case: Case, arm: Arm) -> float:
+def reachable_fraction(case: Case, arm: Arm, *, data: mujoco.MjData | None = None) -> float:
     """The share of the hand's circle within reach of the links beyond the last brace (from
     that brace's target), the condition of the paper's Sec. 4.3 grid [-] (the mean of
-    :func:`circle_in_reach`)."""
-    return float(np.mean(circle_in_reach(case, arm)))
+    :func:`circle_in_reach`).
+
+    Args:
+        case: The circle, the braces and the posture.
+        arm: Its compiled model.
+        data: MjData of ``arm.model`` at the case's initial posture, forwarded
+            (:func:`initial_data`); default: one built here, and the share kept per case and arm.
+    """
+    if data is None:
+        return _reachable_fraction(case, arm)
+    return float(np.mean(circle_in_reach(case, arm, data=data)))
 
 
-def circle_in_reach(case: Case, arm: Arm) -> np.ndarray:
+@functools.lru_cache(maxsize=_POSTURE_CACHE_SIZE)
+def _reachable_fraction(case: Case, arm: Arm) -> float:
+    """:func:`reachable_fraction` from a fresh :func:`initial_data` [-]."""
+    return reachable_fraction(case, arm, data=initial_data(case, arm))
+
+
+def circle_in_reach(case: Case, arm: Arm, *, data: mujoco.MjData | None = None) -> np.ndarray:
     """Whether each of :data:`CIRCLE_SAMPLES` points of the hand's circle, at t = k T_c / N,
     is within reach of the links beyond the last brace (from that brace's target), (N,) bool.
 
     The reach is the sum of the distances between consecutive joint anchors from the last
     braced site to the hand at the initial posture (the free arm: from the first joint), an
-    upper bound of the distance the chain can span.
+    upper bound of the distance the chain can span [m].
+
+    Args:
+        case: The circle, the braces and the posture.
+        arm: Its compiled model.
+        data: MjData of ``arm.model`` at the case's initial posture, forwarded
+            (:func:`initial_data`, read only); default: one built here.
     """
     m = arm.model
-    data = initial_data(case, arm)
+    if data is None:
+        data = initial_data(case, arm)
     hand_body = int(m.site_bodyid[arm.hand_site])
     if case.braces:
         start_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, case.braces[-1].site)
@@ -286,6 +307,13 @@ def circle_in_reach(case: Case, arm: Arm) -> np.ndarray:
 CIRCLE_SAMPLES = 360
 
 
-def trajectory_reachable(case: Case, arm: Arm) -> bool:
-    """Whether the whole circle is within reach (:func:`reachable_fraction` = 1)."""
-    return reachable_fraction(case, arm) == 1.0
+def trajectory_reachable(case: Case, arm: Arm, *, data: mujoco.MjData | None = None) -> bool:
+    """Whether the whole circle is within reach (:func:`reachable_fraction` = 1).
+
+    Args:
+        case: The circle, the braces and the posture.
+        arm: Its compiled model.
+        data: MjData of ``arm.model`` at the case's initial posture, forwarded
+            (:func:`initial_data`); default: one built here.
+    """
+    return reachable_fraction(case, arm, data=data) == 1.0

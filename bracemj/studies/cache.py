@@ -35,20 +35,22 @@ def _sha256(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def identity(case: Case, *, model_sha256: str) -> dict[str, Any]:
-    """What a cached result depends on: the case, the model XML hash and the bracemj version."""
-    return json.loads(_identity_text(case, model_sha256))
-
-
 @functools.lru_cache(maxsize=_IDENTITY_CACHE_SIZE)
 def _identity_text(case: Case, model_sha256: str) -> str:
-    """The canonical JSON of :func:`identity` (``Case.to_dict`` costs about 0.3 ms a case)."""
+    """The canonical JSON of a run's identity, what a cached result depends on: the case, the
+    model XML hash and the bracemj version (``Case.to_dict`` costs about 0.3 ms a case)."""
     return _canonical({"case": case.to_dict(), "model_sha256": model_sha256, "bracemj": __version__})
 
 
 def result_key(case: Case, *, model_sha256: str) -> str:
-    """The cache key of a run: SHA-256 (hex) of its canonical :func:`identity`."""
+    """The cache key of a run: SHA-256 (hex) of its identity's canonical JSON."""
     return _sha256(_identity_text(case, model_sha256))
+
+
+def _checksum(identity_text: str, summary: dict[str, Any]) -> str:
+    """SHA-256 (hex) of the canonical JSON of ``{"identity": ..., "summary": summary}``, given the
+    identity's canonical JSON (its keys sort first, and a canonical text nests as it is)."""
+    return _sha256(f'{{"identity":{identity_text},"summary":{_canonical(summary)}}}')
 
 
 class ResultCache:
@@ -75,12 +77,12 @@ class ResultCache:
             return None
         try:
             entry = json.loads(path.read_text(encoding="utf-8"))
-            ident, summary = entry["identity"], entry["summary"]
+            ident_text, summary = _canonical(entry["identity"]), entry["summary"]
             valid = (
                 entry.get("format") == ENTRY_FORMAT
                 and entry.get("key") == key
-                and _sha256(_canonical(ident)) == key
-                and entry.get("checksum") == _sha256(_canonical({"identity": ident, "summary": summary}))
+                and _sha256(ident_text) == key
+                and entry.get("checksum") == _checksum(ident_text, summary)
             )
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
             valid = False
@@ -95,15 +97,15 @@ class ResultCache:
         Raises:
             ValueError: ``key`` is not the key of ``case`` and ``model_sha256``.
         """
-        if result_key(case, model_sha256=model_sha256) != key:
+        ident_text = _identity_text(case, model_sha256)
+        if _sha256(ident_text) != key:
             raise ValueError(f"cache key {key} does not belong to this case and model")
-        ident = identity(case, model_sha256=model_sha256)
         entry = {
             "format": ENTRY_FORMAT,
             "key": key,
-            "identity": ident,
+            "identity": json.loads(ident_text),
             "summary": summary,
-            "checksum": _sha256(_canonical({"identity": ident, "summary": summary})),
+            "checksum": _checksum(ident_text, summary),
         }
         self.root.mkdir(parents=True, exist_ok=True)
         path = self.path(key)

@@ -98,11 +98,18 @@ def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
 
 
 def _axes() -> tuple[Any, Any]:
-    """A figure and its axes, without pyplot (no GUI backend, no global figure list to close:
-    its import alone costs about 0.4 s of a sweep)."""
+    """A figure on an Agg canvas and its axes, without pyplot (no GUI backend, no global figure
+    list to close: its import alone costs about 0.4 s of a sweep).
+
+    On its own Agg canvas the figure's ``tight_layout`` and ``savefig`` share one renderer, and so
+    measure each text once; on matplotlib's base canvas each makes a renderer of its own (the
+    same pixels).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=FIGSIZE_IN, dpi=DPI)
+    FigureCanvasAgg(fig)
     return fig, fig.subplots()
 
 

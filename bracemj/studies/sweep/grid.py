@@ -171,16 +171,16 @@ class Grid:
         Raises:
             CaseError: A value out of range or a brace y whose vertical misses the surface.
         """
-        b0 = self.base.braces[0]
+        base = self.base
+        b0 = base.braces[0]
         target = lift(b0.surface, (b0.target_m[0], brace_y_m, b0.target_m[2]))
-        x_c = self.base.trajectory.center_m[0]
-        case = self.base.replace(load_kg=load_kg, hand0_m=None)
-        case = case.replace_trajectory(center_m=(x_c, center_y_m, self.center_z_m))
-        case = case.replace_brace(0, target_m=tuple(target.tolist()))
+        trajectory = dataclasses.replace(base.trajectory,
+                                         center_m=(base.trajectory.center_m[0], center_y_m, self.center_z_m))
+        braces = [dataclasses.replace(b0, target_m=tuple(target.tolist())), *base.braces[1:]]
         if force_N is not None:
-            for i in range(len(case.braces)):
-                case = case.replace_brace(i, force_N=force_N)
-        return case
+            braces = [dataclasses.replace(b, force_N=force_N) for b in braces]
+        # One new case, validated once (a replace per field would validate it each time).
+        return base.replace(load_kg=load_kg, hand0_m=None, trajectory=trajectory, braces=tuple(braces))
 
     def cases(self) -> list[Case]:
         """The runs: force-major, then load, centre and bracing position (the CSV's row order).
