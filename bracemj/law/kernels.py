@@ -78,6 +78,7 @@ def task_terms(w, k_hand, jac, site_pos, qvel, time_s, omega, reference, gains, 
     """
     n, ns, nv = jac.shape[0], jac.shape[1], jac.shape[3]
     k = w.shape[0]
+    cs, sn = 1.0, 0.0
     for r in range(n):
         for i in range(k):  # W is sparse (a row weighs one site's x, y, z): skip its zeros
             for j in range(nv):
@@ -94,8 +95,9 @@ def task_terms(w, k_hand, jac, site_pos, qvel, time_s, omega, reference, gains, 
                 for j in range(nv):
                     acc += jac[r, s, c, j] * qvel[r, j]
                 rdot[r, s, c] = acc
-        wt = omega[r] * time_s
-        cs, sn = np.cos(wt), np.sin(wt)
+        if r == 0 or omega[r] != omega[r - 1]:   # (runs of one period share the phase)
+            wt = omega[r] * time_s
+            cs, sn = np.cos(wt), np.sin(wt)
         sq = 0.0
         for i in range(k):
             pos = 0.0
