@@ -14,8 +14,12 @@ Any edit of compiled code then recompiles everything on first use, once.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
+import time
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 from numba.core import caching
@@ -65,6 +69,26 @@ class PackageCacheDirLocator(_Stamped, caching.UserProvidedCacheLocator):
 
 class PackageInTreeLocator(_Stamped, caching.InTreeCacheLocator):
     """numba's ``__pycache__`` locator with the package's stamp."""
+
+
+class CompileNotice(UserWarning):
+    """Compiled code was compiled in this process (once per installation: numba caches it)."""
+
+
+@contextlib.contextmanager
+def compile_notice(*dispatchers, what: str) -> Iterator[None]:
+    """Warn with a :class:`CompileNotice` naming ``what`` and the seconds it took when the block
+    compiled any of ``dispatchers`` (a numba cache miss), and stay silent when they loaded from
+    the cache."""
+    def misses() -> int:
+        return sum(n for d in dispatchers for n in d.stats.cache_misses.values())
+
+    before = misses()
+    start = time.perf_counter()
+    yield
+    if misses() > before:
+        warnings.warn(f"compiled {what} in {time.perf_counter() - start:.1f} s (once: numba caches it on disk)",
+                      CompileNotice, stacklevel=3)
 
 
 def _register() -> None:

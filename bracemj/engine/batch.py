@@ -449,7 +449,8 @@ class BatchEngine:
 
 @numba.njit(**JIT_OPTIONS)
 def _differs(a, b):  # pragma: no cover - compiled
-    """Whether two int32 arrays of one shape (3-d) differ anywhere (one pass, no temporaries)."""
+    """Whether two int32 arrays of one shape (3-d) differ anywhere (one pass, no temporaries:
+    NumPy's comparison costs several times more right after a batch step)."""
     for i in range(a.shape[0]):
         for j in range(a.shape[1]):
             for k in range(a.shape[2]):

@@ -11,16 +11,21 @@ The sums over a block's steps stay NumPy's ``sum(axis=0)`` in ``reduce`` (NumPy 
 axis in order but a contiguous one pairwise, as a single run's hand error is; a sum written here
 would differ from it in the last bits). Extrema propagate NaN as ``np.maximum`` and ``np.minimum``
 do. ``tests/test_fold.py`` compares every figure with the NumPy expressions, bit for bit.
+
+Both take contiguous arrays only (the callers copy a strided view), so that one compiled function
+of each serves the single run, the batched engine and the online run; :func:`compile_once`
+compiles them (or loads them from numba's cache) before a run's clock starts.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numba
 import numpy as np
 
-from bracemj.core.jit import JIT_OPTIONS
+from bracemj.core.jit import JIT_OPTIONS, compile_notice
 
 
 class Block(NamedTuple):
@@ -191,6 +196,21 @@ def tangential_drift(pos, target, normal, out):  # pragma: no cover - compiled
                     t = off[c] - along * normal[r, i, c]
                     sq += t * t
                 out[k, r, i] = np.sqrt(sq)
+
+
+@functools.cache
+def compile_once() -> None:
+    """Compile :func:`fold_block` and :func:`tangential_drift` for their contiguous arguments, or
+    load them from numba's cache (once a process; a :class:`~bracemj.core.jit.CompileNotice` says
+    when they compiled)."""
+    z = np.zeros
+    with compile_notice(fold_block, tangential_drift, what="the summary's block fold"):
+        runs, steps, ints = z((0, 1, 1)), z((0, 1)), z((1, 2), dtype=np.int64)
+        fold_block(Block(runs, z((1, 1, 1)), runs, steps, runs, runs, runs, z((0, 1), dtype=np.int64)),
+                   Motors(*(z((1, 1)) for _ in Motors._fields)), 1.0, 0, 0.0,
+                   Figures(z(1), z((1, 1)), z((1, 1)), z((1, 1)), z(1, dtype=np.int64), ints, ints, ints, ints),
+                   Folded(z(0, dtype=np.bool_), runs, runs, z((0, 1, 1), dtype=np.bool_), z(1, dtype=np.int64)))
+        tangential_drift(z((0, 1, 1, 3)), z((1, 1, 3)), z((1, 1, 3)), z((0, 1, 1)))
 
 
 @numba.njit(**JIT_OPTIONS)

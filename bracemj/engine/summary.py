@@ -45,10 +45,11 @@ def tangential_drift(pos_m: np.ndarray, *, target_m: np.ndarray, normal: np.ndar
         pos_m: The sites' positions, (count, n, p, 3) [m].
         target_m: Their targets, (n, p, 3) [m].
         normal: The surface's unit normal at each target, (n, p, 3) [-].
-        out: Where to write it (default: a new array).
+        out: Where to write it, contiguous (default: a new array).
     """
     out = np.empty(pos_m.shape[:3]) if out is None else out
-    fold.tangential_drift(pos_m, target_m, normal, out)
+    c = np.ascontiguousarray
+    fold.tangential_drift(c(pos_m), c(target_m), c(normal), out)
     return out
 
 
@@ -188,6 +189,7 @@ class RunningSummary:
 
     def __init__(self, *, n: int, nu: int, p: int, h: float,
                  surfaces: Sequence[Sequence[Surface]] | None = None) -> None:
+        fold.compile_once()
         self.h = h
         self.p = p
         self.surfaces = surfaces
@@ -230,7 +232,8 @@ class RunningSummary:
             (energy, normal): the input energy of each motor in each step (count, n, nu) [J]
             and the normal forces (count, n, p) [N], 0 where a sensor found no contact.
         """
-        block = fold.Block(*(rec[name][:count + 1 if name == "cur" else count] for name in fold.Block._fields))
+        block = fold.Block(*(np.ascontiguousarray(rec[name][:count + 1 if name == "cur" else count])
+                             for name in fold.Block._fields))
         figures = fold.Figures(*(getattr(self, name) for name in fold.Figures._fields))
         n, nu = self.energy.shape
         out = fold.Folded(np.empty(count, dtype=bool), np.empty((count, n, nu)), np.empty((count, n, self.p)),

@@ -39,22 +39,17 @@ law in Python, for the tests only.
 
 from __future__ import annotations
 
-import time
-import warnings
 from collections.abc import Callable
 from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from bracemj.core.jit import compile_notice
 from bracemj.law import kernels
 from bracemj.law.contact import current_loop_voltage
 
 _JIT = kernels._JIT
-
-
-class CompileNotice(UserWarning):
-    """The control law was compiled in this process (once per installation: numba caches it)."""
 
 
 def bind(dispatcher, *args) -> Callable:
@@ -65,15 +60,10 @@ def bind(dispatcher, *args) -> Callable:
     contiguous views and a ``Batch``'s strided or read-only bound arrays share one compiled
     function. The caller passes arguments of those kinds on every call (arrays bound once, a
     float time): the entry point does not check them. Where it had to compile, a
-    :class:`CompileNotice` says so and for how long.
+    :class:`~bracemj.core.jit.CompileNotice` says so and for how long.
     """
-    misses = sum(dispatcher.stats.cache_misses.values())
-    start = time.perf_counter()
-    entry = dispatcher.compile(tuple(_any_layout(numba.typeof(a)) for a in args))
-    if sum(dispatcher.stats.cache_misses.values()) > misses:
-        warnings.warn(f"compiled the control law in {time.perf_counter() - start:.1f} s (once: numba caches it "
-                      "on disk)", CompileNotice, stacklevel=2)
-    return entry
+    with compile_notice(dispatcher, what="the control law"):
+        return dispatcher.compile(tuple(_any_layout(numba.typeof(a)) for a in args))
 
 
 def _any_layout(t: numba.types.Type) -> numba.types.Type:
