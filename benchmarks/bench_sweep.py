@@ -30,11 +30,19 @@ command's runner is timed: :func:`bracemj.studies.sweep.runner.run_into` into a 
 (checks, models, runs, result cache). The first repeat also imports the command's modules
 (matplotlib, ...), which a fresh ``bracemj sweep`` process pays too.
 
+Units (``--units``): the grid split as the command splits it in one process (one unit of
+consecutive runs per CPU, each ``run_batch`` on its own thread with one MuJoCo thread), each
+unit's ``Batch.step`` calls timed on its own thread; the ratio of each unit's wall time to its own
+stepping, and of all the units' wall time to the slower unit's stepping. Both halves of each
+ratio are measured in the same seconds, so the host's speed, which moves the end-to-end repeats
+by up to a third here, cancels out.
+
 Run::
 
     python benchmarks/bench_sweep.py                          # every grid, 30 s runs
     python benchmarks/bench_sweep.py --grid paper --duration 5
     python benchmarks/bench_sweep.py --end-to-end --grid paper --repeats 2
+    python benchmarks/bench_sweep.py --units --grid paper --duration 5
 
 The targets (docs/benchmarks.md): a ratio of at most 1.4 for the paper grid, 1.5 for the pusher's;
 end to end 1.2 for the paper's grid through the CLI, 1.5 for the pusher's.
@@ -48,6 +56,7 @@ import importlib.util
 import io
 import statistics
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -179,6 +188,68 @@ def measure(name: str, cases: list[Case], nthread: int) -> float:
     return ratio
 
 
+def measure_units(name: str, cases: list[Case]) -> float:
+    """Print how the command's units of work spend their time; return the ratio of their steps'
+    wall time to the slower unit's own stepping.
+
+    The runs are split as ``bracemj sweep`` splits them in one process (one unit of consecutive
+    runs per CPU, each on its own thread with one MuJoCo thread), and each unit's set-up
+    (``BatchEngine``), ``Batch.step`` calls and summaries are timed on its thread: a unit's wall
+    time over its own stepping is what the engine adds to MuJoCo at that moment, whatever the
+    host's speed then (both are measured together). Set-up and summaries are a unit's fixed part.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from bracemj.engine.batch import BatchEngine
+    from bracemj.engine.summary import RunningSummary
+    from bracemj.studies.sweep.runner import local_cpus
+
+    models = ModelCache()
+    for c in cases:
+        initial_qpos(c, models.arm(c))
+    size = -(-len(cases) // local_cpus())
+    units = [cases[j:j + size] for j in range(0, len(cases), size)]
+    spent: dict[tuple[int, str], float] = {}
+
+    def timed(f, what: str):
+        def call(*a, **k):
+            t = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                key = (threading.get_ident(), what)
+                spent[key] = spent.get(key, 0.0) + time.perf_counter() - t
+        return call
+
+    def unit(runs: list[Case]) -> tuple[float, float, float, float]:
+        t = time.perf_counter()
+        engine = BatchEngine(runs, models=models, nthread=1)
+        t1 = time.perf_counter()
+        engine.run()
+        me = threading.get_ident()
+        return t1 - t, time.perf_counter() - t1, spent[me, "step"], spent.get((me, "summaries"), 0.0)
+
+    step, summaries = mjbatch.Batch.step, RunningSummary.summaries
+    mjbatch.Batch.step, RunningSummary.summaries = timed(step, "step"), timed(summaries, "summaries")
+    try:
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(len(units)) as pool:
+            done = list(pool.map(unit, units))
+        wall = time.perf_counter() - t0
+    finally:
+        mjbatch.Batch.step, RunningSummary.summaries = step, summaries
+    print(f"[{name}] units: {len(cases)} runs x {cases[0].steps} steps in {len(units)} units on their own threads")
+    for (setup_s, run_s, step_s, summary_s), runs in zip(done, units, strict=True):
+        print(f"  {len(runs)} runs: set-up {setup_s:.2f} s, steps {run_s - summary_s:.2f} s of which Batch.step "
+              f"{step_s:.2f} s ({(run_s - summary_s) / step_s:.4f}), summaries {summary_s:.2f} s")
+    fixed = max(setup_s + summary_s for setup_s, _, _, summary_s in done)
+    slower = max(step_s for _, _, step_s, _ in done)
+    ratio = (wall - fixed) / slower
+    print(f"  all: {wall:.2f} s, less the larger set-up + summaries {fixed:.2f} s, over the slower unit's "
+          f"stepping {slower:.2f} s = {ratio:.4f}")
+    return ratio
+
+
 def bare_seconds(cases: list[Case], models: ModelCache, nthread: int) -> tuple[float, float]:
     """Wall and CPU time (this process's, every thread) of bare stepping of every case to its end [s]
     (the models and postures built first)."""
@@ -248,6 +319,8 @@ def main() -> None:
     parser.add_argument("--end-to-end", action="store_true",
                         help="time the command's whole code path against bare stepping (paper and pusher grids)")
     parser.add_argument("--repeats", type=int, default=2, help="end to end: bare/command/bare rounds (default 2)")
+    parser.add_argument("--units", action="store_true",
+                        help="the command's units of work on their own threads, each against its own stepping")
     args = parser.parse_args()
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
@@ -256,7 +329,9 @@ def main() -> None:
     for name, grid in GRIDS.items():
         if args.grid not in (name, "all"):
             continue
-        if not args.end_to_end:
+        if args.units:
+            measure_units(name, grid(args.duration))
+        elif not args.end_to_end:
             measure(name, grid(args.duration), args.nthread)
         elif name != "six-link":
             measure_end_to_end(name, grid(args.duration), duration_s=args.duration, nthread=args.nthread,
