@@ -1,8 +1,11 @@
-"""The package's numba cache: one stamp over every compiled source (bracemj.core.jit)."""
+"""The package's numba cache: one stamp over every compiled source, and the notice of a compile
+(bracemj.core.jit)."""
 
 from __future__ import annotations
 
 import hashlib
+import types
+import warnings
 
 from bracemj.core import jit
 from bracemj.engine import block
@@ -33,3 +36,33 @@ def test_package_functions_are_cached_under_the_package_stamp():
         locator = dispatcher._cache._impl.locator
         assert isinstance(locator, (jit.PackageInTreeLocator, jit.PackageCacheDirLocator))
         assert locator.get_source_stamp() == stamp
+
+
+class _Dispatcher:
+    """What compile_notice reads of a numba dispatcher: its cache misses by signature."""
+
+    def __init__(self) -> None:
+        self.stats = types.SimpleNamespace(cache_misses={})
+
+
+def test_a_compile_is_announced_once_with_what_and_how_long_and_a_cache_load_is_silent():
+    law, fold = _Dispatcher(), _Dispatcher()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with jit.compile_notice(law, fold, what="the control law"):
+            pass                                           # loaded from the cache: no miss
+        with jit.compile_notice(law, fold, what="the control law"):
+            fold.stats.cache_misses["sig"] = 1             # one of them compiled
+    assert len(caught) == 1 and issubclass(caught[0].category, jit.CompileNotice)
+    notice = caught[0].message
+    assert notice.what == "the control law" and 0.0 <= notice.seconds < 60.0
+    assert str(notice).startswith("compiled the control law in ") and str(notice).endswith(" s (once: numba "
+                                                                                          "caches it on disk)")
+
+
+def test_the_cli_says_every_compile_in_one_line():
+    notices = [jit.CompileNotice("the control law", 15.54), jit.CompileNotice("the summary's block fold", 1.46)]
+    assert jit.CompileNotice.combined(notices) == ("compiled the control law in 15.5 s and the summary's block fold "
+                                                   "in 1.5 s (once: numba caches them on disk)")
+    one = jit.CompileNotice.combined(notices[:1])
+    assert one == "compiled the control law in 15.5 s (once: numba caches it on disk)"

@@ -314,6 +314,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     """``bracemj simulate``: run, write the outputs, print a summary."""
     import warnings
 
+    from bracemj.core.jit import CompileNotice
     from bracemj.engine.simulate import simulate
     from bracemj.errors import ContactLostWarning
 
@@ -329,8 +330,11 @@ def run_simulate(args: argparse.Namespace) -> int:
         warnings.simplefilter("always")
         with run_progress(duration_s=case.duration_s, show=sys.stderr.isatty() and not args.no_progress) as progress:
             result = simulate(case, record_every=args.record_every, arm=arm, progress=progress)
+    compiled = [w.message for w in caught if issubclass(w.category, CompileNotice)]
+    if compiled:   # one line for all that compiled
+        sys.stderr.write(f"bracemj: warning: {CompileNotice.combined(compiled)}\n")
     for w in caught:
-        if not issubclass(w.category, ContactLostWarning):  # that one is in the summary below
+        if not issubclass(w.category, ContactLostWarning | CompileNotice):  # (lost contact: in the summary below)
             sys.stderr.write(f"bracemj: warning: {w.message}\n")
     out = result.save(out_dir)
     if args.json:

@@ -19,7 +19,7 @@ import functools
 import hashlib
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from numba.core import caching
@@ -72,7 +72,22 @@ class PackageInTreeLocator(_Stamped, caching.InTreeCacheLocator):
 
 
 class CompileNotice(UserWarning):
-    """Compiled code was compiled in this process (once per installation: numba caches it)."""
+    """Compiled code was compiled in this process (once per installation: numba caches it).
+
+    Args:
+        what: What was compiled ("the control law").
+        seconds: How long it took [s].
+    """
+
+    def __init__(self, what: str, seconds: float) -> None:
+        super().__init__(f"compiled {what} in {seconds:.1f} s (once: numba caches it on disk)")
+        self.what, self.seconds = what, seconds
+
+    @staticmethod
+    def combined(notices: Sequence[CompileNotice]) -> str:
+        """One line for several notices: "compiled A in 1.0 s and B in 2.0 s (once: ...)"."""
+        parts = " and ".join(f"{n.what} in {n.seconds:.1f} s" for n in notices)
+        return f"compiled {parts} (once: numba caches {'them' if len(notices) > 1 else 'it'} on disk)"
 
 
 @contextlib.contextmanager
@@ -87,8 +102,7 @@ def compile_notice(*dispatchers, what: str) -> Iterator[None]:
     start = time.perf_counter()
     yield
     if misses() > before:
-        warnings.warn(f"compiled {what} in {time.perf_counter() - start:.1f} s (once: numba caches it on disk)",
-                      CompileNotice, stacklevel=3)
+        warnings.warn(CompileNotice(what, time.perf_counter() - start), stacklevel=3)
 
 
 def _register() -> None:
