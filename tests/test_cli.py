@@ -389,3 +389,21 @@ def test_a_broken_pipe_elsewhere_is_an_error(monkeypatch, cli_run):
     monkeypatch.setattr(cli, "run_cases", broken)
     rc, _, err = cli_run(["cases"])
     assert (rc, err) == (2, "bracemj: error: Broken pipe\n")
+
+
+def test_warnings_reach_stderr_as_one_line_each_and_every_compile_in_one(capsys):
+    import warnings
+
+    from bracemj.cli.text import warnings_to_stderr
+    from bracemj.core.jit import CompileNotice
+    from bracemj.errors import ContactLostWarning
+
+    with warnings_to_stderr():
+        warnings.warn(CompileNotice("the control law", 12.34), stacklevel=1)
+        warnings.warn("contact lost at t = 1 s", ContactLostWarning, stacklevel=1)
+        warnings.warn(CompileNotice("the summary's block fold", 1.0), stacklevel=1)
+        warnings.warn("something else", UserWarning, stacklevel=1)
+    assert capsys.readouterr().err.splitlines() == [
+        "bracemj: warning: compiled the control law in 12.3 s and the summary's block fold in 1.0 s "
+        "(once: numba caches them on disk)",
+        "bracemj: warning: something else"]

@@ -19,7 +19,7 @@ from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from bracemj.cli.text import fmt, format_summary, indeterminacy_line, run_progress, unreachable_part
+from bracemj.cli.text import fmt, format_summary, indeterminacy_line, run_progress, unreachable_part, warnings_to_stderr
 from bracemj.core.case import CONTROLLERS, FORCE_LAWS, did_you_mean
 from bracemj.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, BracemjError, SimulationDiverged, one_line
 
@@ -312,11 +312,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     """``bracemj simulate``: run, write the outputs, print a summary."""
-    import warnings
-
-    from bracemj.core.jit import CompileNotice
     from bracemj.engine.simulate import simulate
-    from bracemj.errors import ContactLostWarning
 
     out_dir = check_out_dir(args.out)
     case, arm = case_and_arm_from_args(args)
@@ -326,16 +322,9 @@ def run_simulate(args: argparse.Namespace) -> int:
         return run_simulate_online(args, case=case, out_dir=out_dir)
     if args.record_every < 1:
         raise_bad_input(f"--record-every must be >= 1, got {args.record_every}")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with warnings_to_stderr():
         with run_progress(duration_s=case.duration_s, show=sys.stderr.isatty() and not args.no_progress) as progress:
             result = simulate(case, record_every=args.record_every, arm=arm, progress=progress)
-    compiled = [w.message for w in caught if issubclass(w.category, CompileNotice)]
-    if compiled:   # one line for all that compiled
-        sys.stderr.write(f"bracemj: warning: {CompileNotice.combined(compiled)}\n")
-    for w in caught:
-        if not issubclass(w.category, ContactLostWarning | CompileNotice):  # (lost contact: in the summary below)
-            sys.stderr.write(f"bracemj: warning: {w.message}\n")
     out = result.save(out_dir)
     if args.json:
         print(json.dumps(result.summary.to_dict(), indent=2))

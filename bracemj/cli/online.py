@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from bracemj.cli.text import fmt, fmt_point
+from bracemj.cli.text import fmt, fmt_point, warnings_to_stderr
 from bracemj.cli.text import format_summary as _human
 from bracemj.core.case import Case
 from bracemj.errors import CaseError
@@ -34,7 +34,8 @@ def run_simulate_online(args, *, case: Case, out_dir: Path) -> int:
     if schedule is not None and schedule.times_s[-1] >= case.duration_s:
         sys.stderr.write(f"bracemj: warning: --load-schedule switches at {schedule.times_s[-1]:g} s, not before the "
                          f"end of the run ({case.duration_s:g} s)\n")
-    result = run_online(case, optimizer=method, schedule=schedule, record_every=args.record_every)
+    with warnings_to_stderr():
+        result = run_online(case, optimizer=method, schedule=schedule, record_every=args.record_every)
     out = result.save(out_dir)
     if args.json:
         print(json.dumps(result.summary_dict(), indent=2))

@@ -148,3 +148,24 @@ def run_progress(*, duration_s: float, show: bool) -> Iterator[Callable[[float],
               dynamic_ncols=True, bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3g}/{total:.3g} s "
                                              "[{elapsed}<{remaining}]") as bar:
         yield lambda share: bar.update(share * duration_s)
+
+
+@contextlib.contextmanager
+def warnings_to_stderr() -> Iterator[None]:
+    """Every warning raised inside, as ``bracemj: warning: ...`` lines on stderr when the block
+    ends: the compiles (:class:`~bracemj.core.jit.CompileNotice`) in one line first; a lost
+    contact (:class:`~bracemj.errors.ContactLostWarning`) not at all (the run's summary says it)."""
+    import warnings
+
+    from bracemj.core.jit import CompileNotice
+    from bracemj.errors import ContactLostWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield
+    compiled = [w.message for w in caught if issubclass(w.category, CompileNotice)]
+    if compiled:
+        sys.stderr.write(f"bracemj: warning: {CompileNotice.combined(compiled)}\n")
+    for w in caught:
+        if not issubclass(w.category, ContactLostWarning | CompileNotice):
+            sys.stderr.write(f"bracemj: warning: {w.message}\n")
