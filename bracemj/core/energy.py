@@ -46,10 +46,24 @@ def step_energy(
     Returns:
         (steps, nu) energies [J].
     """
-    back_emf_V = motorconst_Nm_per_A * gear * joint_velocity_rad_per_s
-    flux_change = inductance_H * (current_after_A - current_before_A)
-    charge_C = ((voltage_V - back_emf_V) * timestep_s - flux_change) / resistance_ohm
-    return voltage_V * charge_C
+    return winding_energy(voltage_V, current_before_A, current_after_A, joint_velocity_rad_per_s, resistance_ohm,
+                          inductance_H, motorconst_Nm_per_A, gear, timestep_s)
+
+
+Value = float | np.ndarray
+
+
+def winding_energy(v_V: Value, i0_A: Value, i1_A: Value, w_rad_per_s: Value, r_ohm: Value, l_H: Value,
+                   k_Nm_per_A: Value, gear: Value, h_s: float) -> Value:
+    """The formula of :func:`step_energy`, positional, on arrays or on numbers: the input energy [J]
+    of a step of h [s] at voltage v [V], current i0 -> i1 [A], joint velocity w [rad/s], winding
+    R [Ohm], L [H], motor constant K [N m/A] and gear ratio [-]. :mod:`bracemj.engine.fold` compiles
+    this same function with numba, per motor and step, so both evaluate it in one order of operations.
+    """
+    back_emf_V = k_Nm_per_A * gear * w_rad_per_s
+    flux_change = l_H * (i1_A - i0_A)
+    charge_C = ((v_V - back_emf_V) * h_s - flux_change) / r_ohm
+    return v_V * charge_C
 
 
 def locked_rotor_energy(*, voltage_V: float, resistance_ohm: float, inductance_H: float, time_s: float) -> float:

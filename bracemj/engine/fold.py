@@ -1,8 +1,8 @@
 """A block of recorded steps folded into the running summary figures in one compiled pass (numba).
 
 :meth:`bracemj.engine.summary.RunningSummary.reduce` hands its block here: the motors' input
-energy of each step (:func:`bracemj.core.energy.step_energy`'s formula, in its order of
-operations), the steps after 3 s, the extrema, when each brace's contact was first made and first
+energy of each step (:func:`bracemj.core.energy.winding_energy`, the formula of ``step_energy``,
+compiled), the steps after 3 s, the extrema, when each brace's contact was first made and first
 lost and for how many steps it was lost, the least rank of B, and the first step of each run
 whose voltage or current is not finite. One pass reads each recorded value once.
 :func:`tangential_drift` gives the drift of a block's brace sites.
@@ -25,7 +25,11 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from bracemj.core.energy import winding_energy
 from bracemj.core.jit import JIT_OPTIONS, compile_notice
+
+#: :func:`bracemj.core.energy.winding_energy` compiled: the one formula of a step's motor energy.
+_winding_energy = numba.njit(**JIT_OPTIONS)(winding_energy)
 
 
 class Block(NamedTuple):
@@ -134,11 +138,10 @@ def fold_block(block, motors, h, k0, late_from_s, fig, out):  # pragma: no cover
         out.first_bad[r] = -1
         for k in range(count):
             finite = True
-            for j in range(nu):   # step_energy, in its order of operations
-                back_emf = m.motorconst_Nm_per_A[r, j] * m.gear[r, j] * b.qvel[k, r, j]
-                flux = m.inductance_H[r, j] * (b.cur[k + 1, r, j] - b.cur[k, r, j])
-                e = b.volt[k, r, j] * (((b.volt[k, r, j] - back_emf) * h - flux) / m.resistance_ohm[r, j])
-                out.energy[k, r, j] = e
+            for j in range(nu):
+                out.energy[k, r, j] = _winding_energy(
+                    b.volt[k, r, j], b.cur[k, r, j], b.cur[k + 1, r, j], b.qvel[k, r, j], m.resistance_ohm[r, j],
+                    m.inductance_H[r, j], m.motorconst_Nm_per_A[r, j], m.gear[r, j], h)
                 finite = finite and np.isfinite(b.volt[k, r, j]) and np.isfinite(b.cur[k + 1, r, j])
             if not finite and out.first_bad[r] < 0:
                 out.first_bad[r] = k

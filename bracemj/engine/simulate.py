@@ -217,8 +217,8 @@ class SummaryProbe:
             self.tangential_N[:, j] = sens[:, sl.start + 2: sl.start + 4]
         if contact:
             brace = x["sites"][:count, 0, 1:1 + len(contact)]
-            rec["drift"][:count] = tangential_drift(brace[:, None], target_m=self._targets[None],
-                                                    normal=self._normals[None])
+            tangential_drift(brace[:, None], target_m=self._targets[None], normal=self._normals[None],
+                             out=rec["drift"][:count])
             rec["brace"] = brace[:, None]
         e, normal = self.running.reduce(rec, k0=k0, count=count, motor=self._motor)
         self.energy_J, self.normal_N = e[:, 0], normal[:, 0]
